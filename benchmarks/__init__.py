@@ -1,0 +1,1 @@
+"""benchmarks: speed figures and (later) the paper's tables on the synthetic benchmark."""

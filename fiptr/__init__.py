@@ -1,0 +1,1 @@
+"""fiptr: FipTR, the end-to-end transformer for future instance prediction, in plain PyTorch."""

@@ -1,0 +1,1 @@
+"""simdata: a synthetic surround-camera BEV dataset generated from highway-env rollouts."""

@@ -1,0 +1,5 @@
+import sys
+
+from fiptr.cli import main
+
+sys.exit(main())

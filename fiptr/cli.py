@@ -1,0 +1,167 @@
+"""The `fiptr` command: a table from command names to plain functions. Flags are checked before any work;
+a wrong value is a one-line error and exit code 2."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import NoReturn
+
+from fiptr.baselines.reference import PREDICTORS
+from simdata.config import PRESETS
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse, but an error is one line (no usage block), still with exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def fail(parser: argparse.ArgumentParser, message: str) -> NoReturn:
+    parser.error(message)
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+    return value
+
+
+def cmd_generate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    import dataclasses
+
+    from simdata.config import apply_overrides
+    from simdata.generate import check_output_dir, generate_dataset
+
+    try:
+        cfg = PRESETS[args.preset]
+        cfg = apply_overrides(cfg, args.set)
+        changes = {k: v for k, v in (("episodes", args.episodes), ("seed", args.seed)) if v is not None}
+        cfg = dataclasses.replace(cfg, **changes)
+        check_output_dir(args.out)
+    except (ValueError, FileExistsError) as e:
+        fail(parser, str(e))
+    manifest = generate_dataset(
+        cfg, args.out, workers=args.workers, preset=args.preset, progress=not args.quiet
+    )
+    c = manifest["counts"]
+    print(
+        f"wrote {c['episodes']} episodes, {c['frames']} frames, samples {c['samples']}, "
+        f"{c['bytes'] / 2**20:.1f} MiB to {args.out}"
+    )
+    return 0
+
+
+def cmd_show(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from simdata.show import show_sample
+    from simdata.storage import DatasetError
+
+    try:
+        path = show_sample(args.dir, args.index, args.out, split=args.split)
+    except (DatasetError, IndexError) as e:
+        fail(parser, str(e))
+    print(f"wrote {path}")
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from fiptr.baselines.reference import build_predictor
+    from fiptr.evaluate import evaluate
+    from simdata.dataset import SimBEVDataset
+    from simdata.storage import DatasetError, write_json_atomic
+
+    try:
+        ds = SimBEVDataset(args.data, args.split, cameras=False)
+    except DatasetError as e:
+        fail(parser, str(e))
+    if len(ds) == 0:
+        fail(parser, f"--split {args.split}: {args.data} has no samples in this split")
+    predict = build_predictor(args.predictor, grid=ds.grid, dt_s=ds.config.sim.keyframe_s)
+    result = evaluate(ds, predict, ds.grid, progress=not args.quiet)
+    result = {**result, "predictor": args.predictor, "data": str(args.data), "split": args.split}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(args.out, result)
+    print(format_scores(args.predictor, result))
+    return 0
+
+
+def format_scores(name: str, r: dict) -> str:
+    return (
+        f"{name:>18}: IoU near {100 * r['iou_near']:5.1f} far {100 * r['iou_far']:5.1f} | "
+        f"VPQ near {100 * r['vpq_near']:5.1f} far {100 * r['vpq_far']:5.1f}  ({r['samples']} samples)"
+    )
+
+
+def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from fiptr.demo import run_demo
+
+    return run_demo(args.out, workers=args.workers)
+
+
+def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
+    parser = ArgumentParser(prog="fiptr", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=ArgumentParser)
+    subs: dict[str, ArgumentParser] = {}
+
+    p = subs["generate"] = sub.add_parser("generate", help="simulate and render a dataset")
+    p.add_argument("--out", type=Path, required=True, help="new or empty folder for the dataset")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="small")
+    p.add_argument("--episodes", type=positive_int, help="number of episodes (default: the preset's)")
+    p.add_argument("--seed", type=non_negative_int, help="base seed; episode i uses seed + i")
+    p.add_argument("--workers", type=positive_int, default=1, help="worker processes")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config field, e.g. sim.traffic_density=1.5 (repeatable)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_generate)
+
+    p = subs["show"] = sub.add_parser("show", help="draw one sample: cameras, BEV labels, flow")
+    p.add_argument("dir", type=Path, help="dataset folder")
+    p.add_argument("--index", type=non_negative_int, default=0)
+    p.add_argument("--split", choices=("train", "val", "test"), default="train")
+    p.add_argument("--out", type=Path, required=True, help="PNG file to write")
+    p.set_defaults(func=cmd_show)
+
+    p = subs["eval"] = sub.add_parser("eval", help="score a predictor (IoU, VPQ near and far)")
+    p.add_argument("--data", type=Path, required=True)
+    p.add_argument("--predictor", choices=PREDICTORS, required=True)
+    p.add_argument("--split", choices=("train", "val", "test"), default="test")
+    p.add_argument("--out", type=Path, required=True, help="metrics JSON to write")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_eval)
+
+    p = subs["demo"] = sub.add_parser("demo", help="the main job: generate tiny, evaluate, draw")
+    p.add_argument("--out", type=Path, default=Path("runs/demo"))
+    p.add_argument("--workers", type=positive_int, default=2)
+    p.set_defaults(func=cmd_demo)
+    return parser, subs
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser, subs = build_parser()
+    args = parser.parse_args(argv)
+    return int(args.func(args, subs[args.command]))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,54 @@
+"""Scoring predictions over a split: IoU and VPQ in the near (30 m) and far (100 m) ranges, per frame too."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from fiptr.metrics import InstanceMetrics
+from simdata.geometry import BEVGrid
+
+RANGES_M = {"near": 30.0, "far": 100.0}
+
+
+class RangeMetrics:
+    """One InstanceMetrics per range, each fed with the centred crop (after prediction, as FIERY does)."""
+
+    def __init__(self, grid: BEVGrid) -> None:
+        self.crops = {name: grid.centred_slices(extent) for name, extent in RANGES_M.items()}
+        self.metrics = {name: InstanceMetrics() for name in RANGES_M}
+        self.samples = 0
+
+    def update(self, pred: np.ndarray, gt: np.ndarray) -> None:
+        """pred, gt: instance ids [B, T, H, W]."""
+        for name, (rows, cols) in self.crops.items():
+            self.metrics[name].update(pred[..., rows, cols], gt[..., rows, cols])
+        self.samples += int(pred.shape[0])
+
+    def compute(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for name, m in self.metrics.items():
+            for key, value in m.compute().items():
+                out[f"{key}_{name}"] = value
+        per_frame: dict[str, dict[str, float]] = {}
+        for name, m in self.metrics.items():
+            for t, frame in enumerate(m.compute_per_frame()):
+                for key, value in frame.items():
+                    per_frame.setdefault(str(t), {})[f"{key}_{name}"] = value
+        out["per_frame"] = per_frame
+        out["samples"] = self.samples
+        return out
+
+
+def evaluate(
+    samples: Any, predict: Callable[[dict[str, Any]], np.ndarray], grid: BEVGrid, *, progress: bool = True
+) -> dict[str, Any]:
+    """Run `predict` on every sample of an iterable of unbatched samples and score it against `instance`."""
+    metrics = RangeMetrics(grid)
+    for sample in tqdm(samples, desc="eval", unit="sample", disable=not progress, dynamic_ncols=True):
+        gt = np.asarray(sample["instance"])
+        metrics.update(predict(sample)[None], gt[None])
+    return metrics.compute()

@@ -1,0 +1,132 @@
+"""SimBEVDataset: windows of 3 past + 4 future frames cut from the episode shards, as dicts of tensors.
+
+Keys and shapes are DESIGN.md's sample table. Images are normalised with ImageNet statistics; optional
+photometric augmentation (per-camera brightness/contrast and pixel noise) is applied here, at load time,
+never to the stored images.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from simdata.config import DatasetConfig, from_dict
+from simdata.geometry import BEVGrid
+from simdata.sample import CAMERA_KEYS, LABEL_KEYS, build_labels, window_presents
+from simdata.storage import DatasetError, load_shard, read_manifest, verify_shard
+
+IMAGE_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32) * 255.0
+IMAGE_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32) * 255.0
+SPLITS = ("train", "val", "test")
+RAGGED_KEYS = ("boxes", "labels", "instance_ids", "track_ids", "future_boxes")
+
+
+class SimBEVDataset(Dataset):
+    """Samples of one split of a dataset made by `fiptr generate`.
+
+    Args:
+        root: the dataset folder (holds manifest.json).
+        split: "train", "val" or "test".
+        cameras: load images, intrinsics, cam2ego and depth; False gives the label keys only (fast).
+        verify: check every shard of the split against its manifest SHA-256 first.
+        augment: photometric augmentation of the images, seeded by (seed, epoch, index).
+        cache_shards: decoded shards kept per process (an episode gives many windows).
+    """
+
+    def __init__(
+        self,
+        root: str | Path,
+        split: str = "train",
+        *,
+        cameras: bool = True,
+        verify: bool = True,
+        augment: bool = False,
+        seed: int = 0,
+        cache_shards: int = 8,
+    ) -> None:
+        if split not in SPLITS:
+            raise ValueError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
+        self.root = Path(root)
+        self.manifest = read_manifest(self.root)
+        try:
+            self.config: DatasetConfig = from_dict(DatasetConfig, self.manifest["config"])
+        except (ValueError, TypeError) as e:
+            raise DatasetError(f"{self.root / 'manifest.json'}: field 'config' is invalid ({e})") from e
+        self.grid = BEVGrid.from_config(self.config.grid)
+        self.split, self.cameras, self.augment, self.seed = split, cameras, augment, seed
+        self.records = [r for r in self.manifest["episodes"] if r["split"] == split]
+        if verify:
+            for r in self.records:
+                verify_shard(self.root, r)
+        self.index = [
+            (k, p)
+            for k, r in enumerate(self.records)
+            for p in window_presents(r["frames"], self.config.labels)
+        ]
+        self.keys = LABEL_KEYS + (CAMERA_KEYS if cameras else ())
+        self.cache_shards = cache_shards
+        self._cache: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Changes the augmentation draws (call once per epoch, as with DistributedSampler)."""
+        self.epoch = epoch
+
+    def shard(self, k: int) -> dict[str, np.ndarray]:
+        if k not in self._cache:
+            self._cache[k] = load_shard(self.root / self.records[k]["file"], self.keys)
+            while len(self._cache) > self.cache_shards:
+                self._cache.popitem(last=False)
+        self._cache.move_to_end(k)
+        return self._cache[k]
+
+    def window(self, i: int) -> tuple[dict[str, Any], int]:
+        """The episode record and the present frame index of sample i."""
+        k, present = self.index[i]
+        return self.records[k], present
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        if not 0 <= i < len(self):
+            raise IndexError(f"sample {i} out of range for {len(self)} samples")
+        k, present = self.index[i]
+        shard = self.shard(k)
+        sample = build_labels(shard, present, self.grid, self.config.labels)
+        if self.cameras:
+            past = slice(present - self.config.labels.past_frames + 1, present + 1)
+            images = shard["images"][past].astype(np.float32)  # (T_in, 6, 3, h, w)
+            if self.augment:
+                images = self._augment(images, np.random.default_rng([self.seed, self.epoch, i]))
+            T_in = images.shape[0]
+            sample["images"] = (images - IMAGE_MEAN[:, None, None]) / IMAGE_STD[:, None, None]
+            sample["intrinsics"] = np.repeat(shard["intrinsics"][None], T_in, 0).astype(np.float32)
+            sample["cam2ego"] = np.repeat(shard["cam2ego"][None], T_in, 0).astype(np.float32)
+            sample["depth"] = shard["depth"][past].astype(np.float32)
+        return {key: torch.from_numpy(np.ascontiguousarray(v)) for key, v in sample.items()}
+
+    @staticmethod
+    def _augment(images: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Per-camera brightness and contrast jitter plus Gaussian pixel noise; [T, 6, 3, h, w] in 0..255."""
+        T, N = images.shape[:2]
+        gain = rng.uniform(0.8, 1.2, size=(1, N, 1, 1, 1)).astype(np.float32)
+        bias = rng.uniform(-20, 20, size=(1, N, 1, 1, 1)).astype(np.float32)
+        mean = images.mean(axis=(2, 3, 4), keepdims=True)
+        out = (images - mean) * gain + mean + bias
+        out += rng.normal(0.0, 3.0, size=images.shape).astype(np.float32)
+        return np.clip(out, 0.0, 255.0)
+
+
+def collate(batch: list[dict[str, torch.Tensor]]) -> dict[str, Any]:
+    """Stack fixed-shape keys into [B, ...]; ragged per-instance keys become lists of length B."""
+    out: dict[str, Any] = {}
+    for key in batch[0]:
+        values = [b[key] for b in batch]
+        out[key] = values if key in RAGGED_KEYS else torch.stack(values)
+    return out

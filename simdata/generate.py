@@ -1,0 +1,231 @@
+"""Dataset generation: plan the episodes, simulate and render each into a shard (in worker processes),
+and write the manifest last, so a folder with a manifest always holds a whole dataset.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import platform
+import time
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from simdata.cameras import build_rig
+from simdata.config import SCENARIOS, DatasetConfig, to_dict
+from simdata.scene import EpisodeTrace
+from simdata.storage import FORMAT_NAME, FORMAT_VERSION, MANIFEST, write_json_atomic, write_npz_atomic
+
+EPISODE_DIR = "episodes"
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    index: int
+    seed: int
+    scenario: str
+    split: str
+
+    @property
+    def file(self) -> str:
+        return f"{EPISODE_DIR}/ep{self.index:06d}.npz"
+
+
+def scenario_sequence(weights: dict[str, float], n: int) -> list[str]:
+    """Scenario of each episode by smooth weighted round-robin: any prefix follows the weights closely,
+    so even a tiny dataset mixes scenarios, and episode i's scenario depends only on (weights, i)."""
+    names = [s for s in SCENARIOS if weights.get(s, 0.0) > 0]
+    w = np.array([weights[s] for s in names], dtype=np.float64)
+    current = np.zeros_like(w)
+    out = []
+    for _ in range(n):
+        current += w
+        k = int(np.argmax(current))
+        current[k] -= w.sum()
+        out.append(names[k])
+    return out
+
+
+def assign_splits(scenarios: list[str], cfg: DatasetConfig) -> list[str]:
+    """Splits by episode, stratified by scenario: sort episodes by (scenario, seeded key) and hold out
+    evenly spaced positions of that order for val and test."""
+    n = len(scenarios)
+
+    def count(frac: float) -> int:
+        return 0 if frac <= 0 or n < 3 else max(1, int(round(n * frac)))
+
+    n_val, n_test = count(cfg.val_fraction), count(cfg.test_fraction)
+    key = np.random.default_rng(cfg.seed).random(n)
+    order = sorted(range(n), key=lambda i: (SCENARIOS.index(scenarios[i]), key[i]))
+    held = ["test", "val"] * min(n_val, n_test) + ["test"] * (n_test - n_val) + ["val"] * (n_val - n_test)
+    splits = ["train"] * n
+    for k, split in enumerate(held):
+        splits[order[int((k + 0.5) * n / len(held))]] = split
+    return splits
+
+
+def plan_episodes(cfg: DatasetConfig) -> list[EpisodeSpec]:
+    scenarios = scenario_sequence(cfg.sim.scenario_weights, cfg.episodes)
+    splits = assign_splits(scenarios, cfg)
+    return [EpisodeSpec(i, cfg.seed + i, scenarios[i], splits[i]) for i in range(cfg.episodes)]
+
+
+def visible_pixels(camera_instance: np.ndarray, track_ids: np.ndarray) -> np.ndarray:
+    """Per track id [N], the most pixels any one camera shows of it; camera_instance is [6, h, w]."""
+    if len(track_ids) == 0:
+        return np.zeros(0, dtype=np.int32)
+    size = int(max(camera_instance.max(), track_ids.max())) + 1
+    counts = np.stack([np.bincount(cam.ravel(), minlength=size) for cam in camera_instance])  # (6, size)
+    return counts.max(axis=0)[track_ids].astype(np.int32)
+
+
+def simulate_and_render(
+    cfg: DatasetConfig, spec: EpisodeSpec
+) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+    """One episode as shard arrays, and seconds spent simulating and rendering."""
+    from simdata.render import Renderer, sample_appearance
+    from simdata.sim import simulate_episode
+
+    t0 = time.perf_counter()
+    trace: EpisodeTrace = simulate_episode(cfg.sim, spec.scenario, spec.seed)
+    t1 = time.perf_counter()
+    rig = build_rig(cfg.camera)
+    renderer = Renderer(rig)
+    appearance = sample_appearance(np.random.default_rng([spec.seed, 1]))
+    images, depth, cam_inst, visible = [], [], [], []
+    for fr in trace.frames:
+        out = renderer.render(trace.road, fr.ego_pose, fr.boxes, fr.track_ids, fr.classes, appearance)
+        images.append(out.images)
+        depth.append(out.depth.astype(np.float16))
+        cam_inst.append(out.instance)
+        visible.append(visible_pixels(out.instance, fr.track_ids))
+    t2 = time.perf_counter()
+    offsets = np.cumsum([0] + [len(fr.track_ids) for fr in trace.frames]).astype(np.int64)
+
+    def cat(arrays: list[np.ndarray], shape: tuple[int, ...], dtype: Any) -> np.ndarray:
+        return np.concatenate(arrays).astype(dtype) if arrays else np.zeros(shape, dtype)
+
+    arrays = {
+        "images": np.stack(images),
+        "depth": np.stack(depth),
+        "camera_instance": np.stack(cam_inst).astype(np.uint16),
+        "intrinsics": rig.K,
+        "cam2ego": rig.cam2ego,
+        "ego_pose": np.stack([fr.ego_pose for fr in trace.frames]),
+        "boxes": cat([fr.boxes for fr in trace.frames], (0, 9), np.float64),
+        "box_track_id": cat([fr.track_ids for fr in trace.frames], (0,), np.int64),
+        "box_class": cat([fr.classes for fr in trace.frames], (0,), np.int64),
+        "box_visible_px": cat(visible, (0,), np.int32),
+        "frame_offsets": offsets,
+        "road_quads": trace.road.quads.astype(np.float64),
+        "road_markings": trace.road.markings.astype(np.float64),
+        "scenario": np.array(spec.scenario),
+        "seed": np.array(spec.seed, dtype=np.int64),
+        "end_reason": np.array(trace.end_reason),
+    }
+    return arrays, {"simulate_s": t1 - t0, "render_s": t2 - t1}
+
+
+def _write_episode(job: tuple[DatasetConfig, EpisodeSpec, str]) -> tuple[dict[str, Any], dict[str, float]]:
+    cfg, spec, root = job
+    arrays, timing = simulate_and_render(cfg, spec)
+    path = Path(root) / spec.file
+    digest = write_npz_atomic(path, arrays)
+    return {
+        "index": spec.index,
+        "seed": spec.seed,
+        "scenario": spec.scenario,
+        "split": spec.split,
+        "file": spec.file,
+        "sha256": digest,
+        "bytes": path.stat().st_size,
+        "frames": int(len(arrays["ego_pose"])),
+        "boxes": int(len(arrays["boxes"])),
+        "end_reason": str(arrays["end_reason"]),
+    }, timing
+
+
+def check_output_dir(out: Path) -> None:
+    """Refuse a folder that holds anything (another dataset above all): nothing already there is touched."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"--out {out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        what = "holds a dataset (manifest.json)" if (out / MANIFEST).exists() else "is not empty"
+        raise FileExistsError(f"--out {out}: {what}; choose a new folder or remove it first")
+
+
+def package_versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for pkg in ("fiptr", "highway-env", "gymnasium", "numpy", "opencv-python-headless"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "unknown"
+    return out
+
+
+def generate_dataset(
+    cfg: DatasetConfig, out: Path, *, workers: int = 1, preset: str | None = None, progress: bool = True
+) -> dict[str, Any]:
+    """Generate every episode of `cfg` into `out` (which must be empty or absent); return the manifest."""
+    out = Path(out)
+    check_output_dir(out)
+    (out / EPISODE_DIR).mkdir(parents=True, exist_ok=True)
+    specs = plan_episodes(cfg)
+    jobs = [(cfg, s, str(out)) for s in specs]
+    records: list[dict[str, Any]] = []
+    start = time.perf_counter()
+    bar = tqdm(total=len(jobs), unit="ep", desc="generate", disable=not progress, dynamic_ncols=True)
+    frames = 0
+
+    def collect(result: tuple[dict[str, Any], dict[str, float]]) -> None:
+        nonlocal frames
+        rec, _ = result
+        records.append(rec)
+        frames += rec["frames"]
+        bar.set_postfix(frames=frames, fps=f"{frames / (time.perf_counter() - start):.1f}")
+        bar.update()
+
+    if workers <= 1:
+        for job in jobs:
+            collect(_write_episode(job))
+    else:
+        # spawn, not fork: a fresh interpreter per worker shares no torch/OpenMP state with the parent.
+        with mp.get_context("spawn").Pool(workers) as pool:
+            for rec in pool.imap_unordered(_write_episode, jobs):
+                collect(rec)
+    bar.close()
+    records.sort(key=lambda r: r["index"])
+    manifest = make_manifest(cfg, records, preset=preset)
+    write_json_atomic(out / MANIFEST, manifest)
+    return manifest
+
+
+def make_manifest(cfg: DatasetConfig, records: list[dict[str, Any]], *, preset: str | None) -> dict[str, Any]:
+    """The manifest holds no timings or paths, so the same seed and config give the same bytes."""
+    from simdata.sample import window_presents
+
+    samples = {s: 0 for s in ("train", "val", "test")}
+    for r in records:
+        samples[r["split"]] += len(window_presents(r["frames"], cfg.labels))
+    return {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "preset": preset,
+        "base_seed": cfg.seed,
+        "config": to_dict(cfg),
+        "versions": package_versions(),
+        "counts": {
+            "episodes": len(records),
+            "frames": sum(r["frames"] for r in records),
+            "boxes": sum(r["boxes"] for r in records),
+            "samples": samples,
+            "bytes": sum(r["bytes"] for r in records),
+        },
+        "episodes": records,
+    }

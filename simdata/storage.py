@@ -1,0 +1,123 @@
+"""The on-disk format: one compressed .npz shard per episode, a manifest.json, atomic writes and checksums.
+
+Shards are written byte-deterministically (fixed zip timestamps, fixed member order), so the same seed and
+config give the same SHA-256. Every write goes to a temporary name in the same folder and is renamed when
+whole, so a crash never leaves a partial file under a real name.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FORMAT_NAME = "fiptr-simbev"
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+_ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
+
+
+class DatasetError(Exception):
+    """A dataset on disk is missing, corrupt or of another format; the message names the file."""
+
+
+def _atomic_target(path: Path) -> Path:
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
+
+
+def write_npz_atomic(path: Path, arrays: dict[str, np.ndarray], compresslevel: int = 6) -> str:
+    """Write arrays as a deflated .npz with deterministic bytes; return the file's SHA-256."""
+    path = Path(path)
+    tmp = _atomic_target(path)
+    try:
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=compresslevel) as zf:
+            for name, arr in arrays.items():
+                info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_EPOCH)
+                info.compress_type = zipfile.ZIP_DEFLATED
+                info.external_attr = 0o644 << 16
+                with zf.open(info, "w", force_zip64=True) as f:
+                    np.lib.format.write_array(f, np.require(arr, requirements="C"), allow_pickle=False)
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        digest = sha256_file(tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return digest
+
+
+def write_json_atomic(path: Path, obj: Any) -> None:
+    path = Path(path)
+    tmp = _atomic_target(path)
+    try:
+        with open(tmp, "w") as f:
+            json.dump(obj, f, indent=1, sort_keys=False)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def read_manifest(root: Path) -> dict[str, Any]:
+    """Load and validate DIR/manifest.json; raise DatasetError naming what is wrong."""
+    path = Path(root) / MANIFEST
+    if not path.is_file():
+        raise DatasetError(f"{path}: no manifest; is {root} a dataset made by `fiptr generate`?")
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise DatasetError(f"{path}: not valid JSON ({e})") from e
+    if manifest.get("format") != FORMAT_NAME:
+        raise DatasetError(f"{path}: field 'format' is {manifest.get('format')!r}, expected {FORMAT_NAME!r}")
+    if manifest.get("format_version") != FORMAT_VERSION:
+        raise DatasetError(
+            f"{path}: field 'format_version' is {manifest.get('format_version')!r}, this fiptr reads version "
+            f"{FORMAT_VERSION}; regenerate the dataset with this version of `fiptr generate`"
+        )
+    for key in ("config", "episodes"):
+        if key not in manifest:
+            raise DatasetError(f"{path}: missing field {key!r}")
+    return manifest
+
+
+def verify_shard(root: Path, record: dict[str, Any]) -> Path:
+    """Check that an episode's shard exists and matches its manifest checksum; return its path."""
+    path = Path(root) / record["file"]
+    if not path.is_file():
+        raise DatasetError(f"{path}: shard of episode {record['index']} is missing")
+    digest = sha256_file(path)
+    if digest != record["sha256"]:
+        raise DatasetError(
+            f"{path}: SHA-256 {digest[:12]}... does not match the manifest's {record['sha256'][:12]}...; "
+            "the shard is corrupt or was changed (regenerate it)"
+        )
+    return path
+
+
+def load_shard(path: Path, keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+    """Arrays of one shard (all, or only `keys`), decompressed; an unreadable shard raises DatasetError."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in keys or () if k not in z.files]
+            if missing:
+                raise DatasetError(f"{path}: shard has no array {missing[0]!r}")
+            return {k: z[k] for k in (keys or z.files)}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
+        raise DatasetError(f"{path}: cannot read shard ({e})") from e

@@ -1,0 +1,79 @@
+import numpy as np
+import pytest
+import torch
+from torch.utils.data import DataLoader
+
+from simdata.config import PRESETS
+from simdata.dataset import SimBEVDataset, collate
+from tests.helpers import make_shard, straight_episode, write_dataset
+
+CFG = PRESETS["tiny"]
+
+
+@pytest.fixture(scope="module")
+def dataset_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ds") / "ds"
+    shards = [make_shard(*straight_episode(F=9)), make_shard(*straight_episode(F=8, car_speed=5.0))]
+    write_dataset(root, shards, ["train", "train"], CFG)
+    return root
+
+
+def test_sample_keys_and_shapes(dataset_dir):
+    ds = SimBEVDataset(dataset_dir, "train")
+    assert len(ds) == 3 + 2
+    s = ds[0]
+    H = W = 80
+    expected = {
+        "images": ((3, 6, 3, 8, 16), torch.float32),
+        "intrinsics": ((3, 6, 3, 3), torch.float32),
+        "cam2ego": ((3, 6, 4, 4), torch.float32),
+        "ego_motion": ((7, 4, 4), torch.float32),
+        "depth": ((3, 6, 8, 16), torch.float32),
+        "instance": ((5, H, W), torch.int64),
+        "flow": ((5, 2, H, W), torch.float32),
+        "flow_mask": ((5, H, W), torch.bool),
+        "boxes": ((2, 9), torch.float32),
+        "labels": ((2,), torch.int64),
+        "instance_ids": ((2,), torch.int64),
+        "future_boxes": ((5, 2, 9), torch.float32),
+        "past_instance": ((3, H, W), torch.int64),
+        "drivable": ((H, W), torch.bool),
+    }
+    for key, (shape, dtype) in expected.items():
+        assert tuple(s[key].shape) == shape, key
+        assert s[key].dtype == dtype, key
+    # images are normalised: the stored grey 128 maps to (128 - mean) / std
+    assert s["images"][0, 0, 0, 0, 0].item() == pytest.approx((128 - 0.485 * 255) / (0.229 * 255), rel=1e-5)
+
+
+def test_labels_only_mode_skips_cameras(dataset_dir):
+    s = SimBEVDataset(dataset_dir, "train", cameras=False)[0]
+    assert "images" not in s and "instance" in s
+
+
+def test_dataloader_collates_ragged_boxes(dataset_dir):
+    ds = SimBEVDataset(dataset_dir, "train")
+    batch = next(iter(DataLoader(ds, batch_size=4, collate_fn=collate)))
+    assert batch["images"].shape[0] == 4
+    assert isinstance(batch["boxes"], list) and len(batch["boxes"]) == 4
+    assert batch["instance"].shape == (4, 5, 80, 80)
+
+
+def test_augmentation_is_seeded_and_changes_only_images(dataset_dir):
+    plain = SimBEVDataset(dataset_dir, "train")[1]
+    a = SimBEVDataset(dataset_dir, "train", augment=True, seed=5)
+    b = SimBEVDataset(dataset_dir, "train", augment=True, seed=5)
+    assert torch.equal(a[1]["images"], b[1]["images"])
+    assert not torch.equal(a[1]["images"], plain["images"])
+    a.set_epoch(1)
+    assert not torch.equal(a[1]["images"], b[1]["images"])
+    assert torch.equal(a[1]["instance"], plain["instance"])
+
+
+def test_unknown_split_and_out_of_range_index(dataset_dir):
+    with pytest.raises(ValueError, match="split"):
+        SimBEVDataset(dataset_dir, "training")
+    with pytest.raises(IndexError):
+        SimBEVDataset(dataset_dir, "train")[99]
+    assert len(SimBEVDataset(dataset_dir, "test")) == 0
+    assert np.isfinite(SimBEVDataset(dataset_dir, "train")[0]["boxes"].numpy()).all()

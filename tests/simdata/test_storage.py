@@ -1,0 +1,72 @@
+import json
+
+import numpy as np
+import pytest
+
+from simdata.config import PRESETS
+from simdata.dataset import SimBEVDataset
+from simdata.storage import DatasetError, load_shard, sha256_file, write_npz_atomic
+from tests.helpers import make_shard, straight_episode, write_dataset
+
+
+def test_npz_bytes_are_deterministic_and_round_trip(tmp_path):
+    arrays = make_shard(*straight_episode())
+    d1 = write_npz_atomic(tmp_path / "a.npz", arrays)
+    d2 = write_npz_atomic(tmp_path / "b.npz", arrays)
+    assert d1 == d2 == sha256_file(tmp_path / "a.npz")
+    back = load_shard(tmp_path / "a.npz")
+    assert set(back) == set(arrays)
+    for k in arrays:
+        assert np.array_equal(back[k], arrays[k]) and back[k].dtype == arrays[k].dtype
+    assert not list(tmp_path.glob(".*tmp*"))  # no temporary left behind
+
+
+def test_failed_write_leaves_no_file_and_keeps_the_old_one(tmp_path):
+    path = tmp_path / "a.npz"
+    write_npz_atomic(path, {"x": np.arange(3)})
+    before = path.read_bytes()
+    with pytest.raises(ValueError):
+        write_npz_atomic(path, {"x": np.arange(3), "bad": np.array([object()])})  # object arrays are refused
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.npz"]
+
+
+@pytest.fixture
+def dataset_dir(tmp_path):
+    shards = [make_shard(*straight_episode(F=8)) for _ in range(3)]
+    write_dataset(tmp_path / "ds", shards, ["train", "val", "test"], PRESETS["tiny"])
+    return tmp_path / "ds"
+
+
+def test_changed_shard_fails_its_checksum_naming_the_file(dataset_dir):
+    shard = dataset_dir / "episodes" / "ep000002.npz"
+    data = bytearray(shard.read_bytes())
+    data[100] ^= 0xFF
+    shard.write_bytes(bytes(data))
+    SimBEVDataset(dataset_dir, "train")  # other splits are unaffected
+    with pytest.raises(DatasetError, match=r"ep000002\.npz.*SHA-256"):
+        SimBEVDataset(dataset_dir, "test")
+
+
+def test_missing_and_truncated_shards_are_named(dataset_dir):
+    (dataset_dir / "episodes" / "ep000001.npz").unlink()
+    with pytest.raises(DatasetError, match=r"ep000001\.npz.*missing"):
+        SimBEVDataset(dataset_dir, "val")
+    shard = dataset_dir / "episodes" / "ep000000.npz"
+    shard.write_bytes(shard.read_bytes()[:500])
+    with pytest.raises(DatasetError, match=r"ep000000\.npz"):
+        load_shard(shard)
+
+
+def test_other_format_version_is_refused(dataset_dir):
+    path = dataset_dir / "manifest.json"
+    manifest = json.loads(path.read_text())
+    manifest["format_version"] = 99
+    path.write_text(json.dumps(manifest))
+    with pytest.raises(DatasetError, match="format_version.*99"):
+        SimBEVDataset(dataset_dir, "train")
+
+
+def test_not_a_dataset(tmp_path):
+    with pytest.raises(DatasetError, match="no manifest"):
+        SimBEVDataset(tmp_path, "train")

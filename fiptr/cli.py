@@ -57,9 +57,7 @@ def cmd_generate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
         check_output_dir(args.out)
     except (ValueError, FileExistsError) as e:
         fail(parser, str(e))
-    manifest = generate_dataset(
-        cfg, args.out, workers=args.workers, preset=args.preset, progress=not args.quiet
-    )
+    manifest = generate_dataset(cfg, args.out, workers=args.workers, preset=args.preset, progress=not args.quiet)
     c = manifest["counts"]
     print(
         f"wrote {c['episodes']} episodes, {c['frames']} frames, samples {c['samples']}, "

@@ -47,9 +47,7 @@ class CameraRig:
         out[:, 3, 3] = 1.0
         return out
 
-    def project(
-        self, points_ego: np.ndarray, near_m: float = 0.1
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def project(self, points_ego: np.ndarray, near_m: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Project [P, 3] ego points into every camera.
 
         Returns uv [6, P, 2] pixel coordinates (u right, v down; pixel centres at +0.5), depth [6, P]
@@ -87,11 +85,7 @@ def build_rig(cfg: CameraConfig) -> CameraRig:
         yaw_deg, mx, my = _MOUNTS[name]
         hfov = np.deg2rad(cfg.back_hfov_deg if name == "CAM_BACK" else cfg.hfov_deg)
         f = (cfg.width_px / 2.0) / np.tan(hfov / 2.0)
-        Ks.append(
-            np.array(
-                [[f, 0.0, cfg.width_px / 2.0], [0.0, f, cfg.principal_row_frac * cfg.height_px], [0, 0, 1]]
-            )
-        )
+        Ks.append(np.array([[f, 0.0, cfg.width_px / 2.0], [0.0, f, cfg.principal_row_frac * cfg.height_px], [0, 0, 1]]))
         T = np.eye(4)
         T[:3, :3] = camera_rotation(np.deg2rad(yaw_deg))
         T[:3, 3] = (mx, my, cfg.mount_height_m)

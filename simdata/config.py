@@ -46,9 +46,7 @@ class CameraConfig:
 
     def __post_init__(self) -> None:
         if self.height_px < 8 or self.width_px < 8:
-            raise ValueError(
-                f"camera image must be at least 8 x 8 px, got {self.height_px} x {self.width_px}"
-            )
+            raise ValueError(f"camera image must be at least 8 x 8 px, got {self.height_px} x {self.width_px}")
         if not 10.0 <= self.hfov_deg <= 150.0 or not 10.0 <= self.back_hfov_deg <= 150.0:
             raise ValueError("camera.hfov_deg and camera.back_hfov_deg must lie in [10, 150]")
 
@@ -78,15 +76,11 @@ class SimConfig:
     def __post_init__(self) -> None:
         unknown = sorted(set(self.scenario_weights) - set(SCENARIOS))
         if unknown:
-            raise ValueError(
-                f"sim.scenario_weights: unknown scenario {unknown[0]!r}; known: {', '.join(SCENARIOS)}"
-            )
+            raise ValueError(f"sim.scenario_weights: unknown scenario {unknown[0]!r}; known: {', '.join(SCENARIOS)}")
         if any(w < 0 for w in self.scenario_weights.values()) or sum(self.scenario_weights.values()) <= 0:
             raise ValueError("sim.scenario_weights must be >= 0 with a positive sum")
         if self.frames_per_episode < 7:
-            raise ValueError(
-                f"sim.frames_per_episode must be >= 7 (3 past + 4 future), got {self.frames_per_episode}"
-            )
+            raise ValueError(f"sim.frames_per_episode must be >= 7 (3 past + 4 future), got {self.frames_per_episode}")
         substeps = self.keyframe_s * self.simulation_hz
         if abs(substeps - round(substeps)) > 1e-9 or substeps < 1:
             raise ValueError("sim.keyframe_s * sim.simulation_hz must be a whole number of substeps")

@@ -64,9 +64,7 @@ class SimBEVDataset(Dataset):
             for r in self.records:
                 verify_shard(self.root, r)
         self.index = [
-            (k, p)
-            for k, r in enumerate(self.records)
-            for p in window_presents(r["frames"], self.config.labels)
+            (k, p) for k, r in enumerate(self.records) for p in window_presents(r["frames"], self.config.labels)
         ]
         self.keys = LABEL_KEYS + (CAMERA_KEYS if cameras else ())
         self.cache_shards = cache_shards

@@ -16,7 +16,7 @@ import numpy as np
 from tqdm import tqdm
 
 from simdata.cameras import build_rig
-from simdata.config import SCENARIOS, DatasetConfig, to_dict
+from simdata.config import SCENARIOS, CameraConfig, DatasetConfig, to_dict
 from simdata.scene import EpisodeTrace
 from simdata.storage import FORMAT_NAME, FORMAT_VERSION, MANIFEST, write_json_atomic, write_npz_atomic
 
@@ -83,18 +83,28 @@ def visible_pixels(camera_instance: np.ndarray, track_ids: np.ndarray) -> np.nda
     return counts.max(axis=0)[track_ids].astype(np.int32)
 
 
-def simulate_and_render(
-    cfg: DatasetConfig, spec: EpisodeSpec
-) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+_RENDERERS: dict[CameraConfig, Any] = {}
+
+
+def renderer_for(camera: CameraConfig) -> Any:
+    """One Renderer per camera config and process: its per-pixel maps cost ~35 ms to build."""
+    from simdata.render import Renderer
+
+    if camera not in _RENDERERS:
+        _RENDERERS[camera] = Renderer(build_rig(camera))
+    return _RENDERERS[camera]
+
+
+def simulate_and_render(cfg: DatasetConfig, spec: EpisodeSpec) -> tuple[dict[str, np.ndarray], dict[str, float]]:
     """One episode as shard arrays, and seconds spent simulating and rendering."""
-    from simdata.render import Renderer, sample_appearance
+    from simdata.render import sample_appearance
     from simdata.sim import simulate_episode
 
     t0 = time.perf_counter()
     trace: EpisodeTrace = simulate_episode(cfg.sim, spec.scenario, spec.seed)
     t1 = time.perf_counter()
-    rig = build_rig(cfg.camera)
-    renderer = Renderer(rig)
+    renderer = renderer_for(cfg.camera)
+    rig = renderer.rig
     appearance = sample_appearance(np.random.default_rng([spec.seed, 1]))
     images, depth, cam_inst, visible = [], [], [], []
     for fr in trace.frames:

@@ -9,36 +9,39 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from simdata.geometry import YAW, BEVGrid, box_corners, transform_points
-
-
-def _cells_in_box(grid: BEVGrid, box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(rows, cols) of the cells whose centres lie in one box's footprint; box is [>=7] in the grid's frame."""
-    corners = grid.ego_to_cell(box_corners(box[None])[0])  # (4, 2) continuous (col, row)
-    c0, r0 = np.floor(corners.min(axis=0)).astype(int)
-    c1, r1 = np.ceil(corners.max(axis=0)).astype(int)
-    c0, r0 = max(c0, 0), max(r0, 0)
-    c1, r1 = min(c1, grid.W - 1), min(r1, grid.H - 1)
-    if c1 < c0 or r1 < r0:
-        return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
-    rows, cols = np.mgrid[r0 : r1 + 1, c0 : c1 + 1]
-    xy = grid.cell_to_ego(np.stack([cols, rows], axis=-1)) - box[:2]  # (h, w, 2) relative to the centre
-    c, s = np.cos(box[YAW]), np.sin(box[YAW])
-    along = xy[..., 0] * c + xy[..., 1] * s
-    across = -xy[..., 0] * s + xy[..., 1] * c
-    eps = 1e-9  # centres exactly on an edge count as inside, independent of float noise in the rotation
-    inside = (np.abs(along) <= box[3] / 2 + eps) & (np.abs(across) <= box[4] / 2 + eps)
-    return rows[inside], cols[inside]
+from simdata.geometry import YAW, BEVGrid, L, W, X, Y, box_corners, transform_points
 
 
 def rasterise_instances(grid: BEVGrid, boxes: np.ndarray, ids: np.ndarray) -> np.ndarray:
-    """Instance map [H, W] int64 (0 = background) of [N, 9] boxes in the grid's frame; NaN rows are skipped."""
+    """Instance map [H, W] int64 (0 = background) of [N, 9] boxes in the grid's frame; NaN rows are skipped.
+
+    Vectorised over boxes: each box tests the cells of its bounding rectangle, padded to the largest one.
+    """
     out = np.zeros((grid.H, grid.W), dtype=np.int64)
-    for box, inst in zip(boxes, ids):
-        if np.isnan(box[0]):
-            continue
-        rows, cols = _cells_in_box(grid, box)
-        out[rows, cols] = inst
+    keep = ~np.isnan(np.asarray(boxes, dtype=np.float64)[:, 0]) if len(boxes) else np.zeros(0, bool)
+    boxes, ids = np.asarray(boxes, dtype=np.float64)[keep], np.asarray(ids)[keep]
+    if len(boxes) == 0:
+        return out
+    corners = grid.ego_to_cell(box_corners(boxes))  # (N, 4, 2) continuous (col, row)
+    lo = np.floor(corners.min(axis=1)).astype(np.int64)  # (N, 2)
+    hi = np.ceil(corners.max(axis=1)).astype(np.int64)
+    kc, kr = (hi - lo + 1).max(axis=0)
+    cols = lo[:, 0, None, None] + np.arange(kc)[None, None, :]  # (N, 1, kc)
+    rows = lo[:, 1, None, None] + np.arange(kr)[None, :, None]  # (N, kr, 1)
+    x = grid.x_min_m + (cols + 0.5) * grid.resolution_m - boxes[:, X, None, None]
+    y = grid.y_min_m + (rows + 0.5) * grid.resolution_m - boxes[:, Y, None, None]
+    c, s = np.cos(boxes[:, YAW])[:, None, None], np.sin(boxes[:, YAW])[:, None, None]
+    eps = 1e-9  # centres exactly on an edge count as inside, independent of float noise in the rotation
+    inside = np.abs(x * c + y * s) <= boxes[:, L, None, None] / 2 + eps
+    inside &= np.abs(-x * s + y * c) <= boxes[:, W, None, None] / 2 + eps
+    inside &= (cols >= 0) & (cols < grid.W) & (rows >= 0) & (rows < grid.H)  # (N, kr, kc)
+    n, r, q = np.nonzero(inside)
+    rr, cc = rows[n, r, 0], cols[n, 0, q]
+    # Where boxes overlap the one drawn last wins: keep the largest box index per cell (ufunc.at is ordered).
+    winner = np.zeros((grid.H, grid.W), dtype=np.int64)
+    np.maximum.at(winner, (rr, cc), n + 1)
+    fg = winner > 0
+    out[fg] = ids[winner[fg] - 1]
     return out
 
 
@@ -85,12 +88,7 @@ def rasterise_drivable(grid: BEVGrid, quads_world: np.ndarray, world_to_ego: np.
     cells = grid.ego_to_cell(transform_points(world_to_ego, quads_world))  # (Q, 4, 2) (col, row)
     margin = 2.0
     lo, hi = cells.min(axis=1), cells.max(axis=1)
-    keep = (
-        (hi[:, 0] > -margin)
-        & (hi[:, 1] > -margin)
-        & (lo[:, 0] < grid.W + margin)
-        & (lo[:, 1] < grid.H + margin)
-    )
+    keep = (hi[:, 0] > -margin) & (hi[:, 1] > -margin) & (lo[:, 0] < grid.W + margin) & (lo[:, 1] < grid.H + margin)
     shift = 4  # sub-cell precision for the polygon edges
     pts = np.round(cells[keep] * (1 << shift)).astype(np.int32)
     for quad in pts:

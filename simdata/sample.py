@@ -54,9 +54,7 @@ def select_targets(shard: dict[str, np.ndarray], present: int, grid: BEVGrid, cf
     return np.sort(shard["box_track_id"][sl][inside & seen])
 
 
-def aligned_boxes(
-    shard: dict[str, np.ndarray], f: int, tracks: np.ndarray, world_to_ego: np.ndarray
-) -> np.ndarray:
+def aligned_boxes(shard: dict[str, np.ndarray], f: int, tracks: np.ndarray, world_to_ego: np.ndarray) -> np.ndarray:
     """Boxes [N, 9] of `tracks` at frame f in the present ego frame; NaN rows where a track is absent."""
     out = np.full((len(tracks), 9), np.nan)
     if f < 0 or f >= len(shard["ego_pose"]):
@@ -70,9 +68,7 @@ def aligned_boxes(
     return out
 
 
-def build_labels(
-    shard: dict[str, np.ndarray], present: int, grid: BEVGrid, cfg: LabelConfig
-) -> dict[str, np.ndarray]:
+def build_labels(shard: dict[str, np.ndarray], present: int, grid: BEVGrid, cfg: LabelConfig) -> dict[str, np.ndarray]:
     """Labels of the window around `present` (numpy; shapes as DESIGN.md's sample table, without a batch)."""
     T_in, T_out = cfg.past_frames, cfg.future_frames
     frames = range(present - T_in + 1, present + T_out + 1)  # t = -(T_in - 1) .. T_out
@@ -82,10 +78,7 @@ def build_labels(
     ids = np.arange(1, len(tracks) + 1, dtype=np.int64)
 
     # Boxes of every frame of the window, and of t = -1 even when T_in = 1 (the flow at t = 0 needs it).
-    boxes = {
-        t: aligned_boxes(shard, present + t, tracks, world_to_ego)
-        for t in range(min(-T_in + 1, -1), T_out + 1)
-    }
+    boxes = {t: aligned_boxes(shard, present + t, tracks, world_to_ego) for t in range(min(-T_in + 1, -1), T_out + 1)}
     maps = {t: rasterise_instances(grid, boxes[t], ids) for t in boxes}
 
     flow = np.zeros((T_out + 1, 2, grid.H, grid.W), dtype=np.float32)

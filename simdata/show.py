@@ -53,9 +53,7 @@ def draw_instances(sample: dict[str, Any], grid: BEVGrid, size_px: int = 400) ->
         fg = inst[t] > 0
         img[fg] = (1 - alpha) * img[fg] + alpha * colours[inst[t][fg]]
     scale = size_px / max(grid.H, grid.W)
-    out = cv2.resize(
-        forward_up(img.astype(np.uint8)), None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST
-    )
+    out = cv2.resize(forward_up(img.astype(np.uint8)), None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
     _draw_boxes(out, sample, grid, scale)
     _label(out, f"instances t=0 (solid), t=1..{T - 1} (faded)")
     return out
@@ -74,9 +72,7 @@ def draw_flow(sample: dict[str, Any], grid: BEVGrid, size_px: int = 400, t: int 
     keep = (rows % step == 0) & (cols % step == 0)
     start = grid.cell_to_ego(np.stack([cols[keep], rows[keep]], -1))
     end = grid.cell_to_ego(
-        np.stack(
-            [cols[keep] + flow[0, rows[keep], cols[keep]], rows[keep] + flow[1, rows[keep], cols[keep]]], -1
-        )
+        np.stack([cols[keep] + flow[0, rows[keep], cols[keep]], rows[keep] + flow[1, rows[keep], cols[keep]]], -1)
     )
     for a, b in zip(_to_display(grid, start, scale), _to_display(grid, end, scale)):
         cv2.arrowedLine(
@@ -117,17 +113,13 @@ def camera_mosaic(images: np.ndarray, width_px: int) -> np.ndarray:
     for name, im in zip(CAMERA_NAMES, images):
         view = np.ascontiguousarray(im.transpose(1, 2, 0))
         w = width_px // 3
-        view = cv2.resize(
-            view, (w, int(round(view.shape[0] * w / view.shape[1]))), interpolation=cv2.INTER_AREA
-        )
+        view = cv2.resize(view, (w, int(round(view.shape[0] * w / view.shape[1]))), interpolation=cv2.INTER_AREA)
         _label(view, name.replace("CAM_", ""), 0.35)
         views.append(view)
     return np.vstack([np.hstack(views[:3]), np.hstack(views[3:])])
 
 
-def sample_picture(
-    images: np.ndarray | None, sample: dict[str, Any], grid: BEVGrid, title: str = ""
-) -> np.ndarray:
+def sample_picture(images: np.ndarray | None, sample: dict[str, Any], grid: BEVGrid, title: str = "") -> np.ndarray:
     """The whole picture: cameras on top (when given), the two BEV panels below; [*, *, 3] RGB uint8."""
     size = 400
     bev = np.hstack(
@@ -169,17 +161,13 @@ def show_sample(root: Path, index: int, out: Path, split: str = "train") -> Path
 
     ds = SimBEVDataset(root, split, cameras=False, verify=False)
     if not 0 <= index < len(ds):
-        raise IndexError(
-            f"--index {index}: split {split!r} of {root} has {len(ds)} samples (0..{len(ds) - 1})"
-        )
+        raise IndexError(f"--index {index}: split {split!r} of {root} has {len(ds)} samples (0..{len(ds) - 1})")
     sample = {k: v.numpy() for k, v in ds[index].items()}
     record, present = ds.window(index)
     from simdata.storage import load_shard
 
     images = load_shard(Path(root) / record["file"], ("images",))["images"][present]
     n = len(sample["instance_ids"])
-    title = (
-        f"{split} #{index}: episode {record['index']} ({record['scenario']}), frame {present}, {n} instances"
-    )
+    title = f"{split} #{index}: episode {record['index']} ({record['scenario']}), frame {present}, {n} instances"
     write_png(out, sample_picture(images, sample, ds.grid, title))
     return Path(out)

@@ -30,8 +30,12 @@ def _atomic_target(path: Path) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")
 
 
-def write_npz_atomic(path: Path, arrays: dict[str, np.ndarray], compresslevel: int = 6) -> str:
-    """Write arrays as a deflated .npz with deterministic bytes; return the file's SHA-256."""
+def write_npz_atomic(path: Path, arrays: dict[str, np.ndarray], compresslevel: int = 1) -> str:
+    """Write arrays as a deflated .npz with deterministic bytes; return the file's SHA-256.
+
+    zlib level 1: flat-shaded images compress 8x at 1.6 ms per 96 x 256 frame; level 6 saves 15 % of the
+    bytes at 2.6 times the time, which would make compression a third of the generation cost.
+    """
     path = Path(path)
     tmp = _atomic_target(path)
     try:
@@ -39,6 +43,8 @@ def write_npz_atomic(path: Path, arrays: dict[str, np.ndarray], compresslevel: i
             for name, arr in arrays.items():
                 info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_EPOCH)
                 info.compress_type = zipfile.ZIP_DEFLATED
+                # ZipFile.open(ZipInfo) ignores the archive's level; the attribute is private before 3.13
+                setattr(info, "compress_level" if hasattr(info, "compress_level") else "_compresslevel", compresslevel)
                 info.external_attr = 0o644 << 16
                 with zf.open(info, "w", force_zip64=True) as f:
                     np.lib.format.write_array(f, np.require(arr, requirements="C"), allow_pickle=False)

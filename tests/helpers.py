@@ -61,9 +61,7 @@ def straight_episode(F: int = 8, ego_speed: float = 10.0, car_speed: float = 14.
     return poses, boxes, ids
 
 
-def write_dataset(
-    root: Path, shards: list[dict[str, np.ndarray]], splits: list[str], cfg: DatasetConfig
-) -> None:
+def write_dataset(root: Path, shards: list[dict[str, np.ndarray]], splits: list[str], cfg: DatasetConfig) -> None:
     """A dataset folder with the given shards and splits, as `fiptr generate` would write it."""
     (root / "episodes").mkdir(parents=True)
     records = []

@@ -14,9 +14,9 @@ _PAINTS = np.array(
         (232, 232, 230),  # white
         (236, 236, 234),
         (28, 28, 32),  # black
-        (30, 31, 36),
         (168, 171, 176),  # silver
         (110, 113, 118),  # grey
+        (140, 142, 146),
         (165, 28, 30),  # red
         (34, 62, 150),  # blue
         (26, 36, 70),  # dark blue
@@ -59,8 +59,8 @@ class Appearance:
     sky_rgb: RGB = (118, 158, 214)  # towards the zenith
     horizon_rgb: RGB = (196, 206, 218)  # the haze at the horizon, also the fog colour
     light_dir: tuple[float, float, float] = (0.35, 0.25, 0.9)
-    ambient: float = 0.45
-    diffuse: float = 0.6
+    ambient: float = 0.62
+    diffuse: float = 0.48
     fog_m: float = 400.0
     seed: int = 0
 
@@ -118,7 +118,7 @@ def sample_appearance(rng: np.random.Generator) -> Appearance:
     sky = (172.0, 178.0, 186.0) if overcast else (110.0, 154.0, 214.0)
     sky_rgb = _jitter(rng, sky, 0.08)
     haze = rng.uniform(0.45, 0.8)
-    horizon = tuple(float(s + (225 - s) * haze) for s in sky_rgb)
+    r, g, b = (float(c + (225 - c) * haze) for c in sky_rgb)  # haze: the sky washed out towards grey-white
     azimuth = rng.uniform(-np.pi, np.pi)
     elevation = rng.uniform(np.deg2rad(20), np.deg2rad(75))
     light = (
@@ -131,10 +131,10 @@ def sample_appearance(rng: np.random.Generator) -> Appearance:
         asphalt_rgb=_jitter(rng, asphalt, 0.04),
         marking_rgb=_jitter(rng, (230, 230, 222), 0.05),
         sky_rgb=sky_rgb,
-        horizon_rgb=_jitter(rng, horizon, 0.03),  # type: ignore[arg-type]
+        horizon_rgb=_jitter(rng, (r, g, b), 0.03),
         light_dir=light,
-        ambient=float(rng.uniform(0.35, 0.55)),
-        diffuse=float(rng.uniform(0.4, 0.65)),
+        ambient=float(rng.uniform(0.5, 0.7)),  # sky light: faces turned from the sun stay readable
+        diffuse=float(rng.uniform(0.35, 0.6)),
         fog_m=float(np.exp(rng.uniform(np.log(150.0), np.log(900.0)))),
         seed=int(rng.integers(2**31)),
     )

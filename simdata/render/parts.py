@@ -20,6 +20,19 @@ MATERIAL_RGB = np.array(
 )
 EMISSIVE = np.array([False, False, False, True, True, False])  # lights ignore the sun
 
+_CORNER_SIGNS = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=np.float64)  # as geometry.box_corners
+
+
+def footprints(boxes: np.ndarray) -> np.ndarray:
+    """Footprint corners [N, 4, 2] of [N, >=7] boxes, in geometry.box_corners' order, without its einsum
+    (which costs ~0.1 ms a call at these sizes; the renderer calls this every frame)."""
+    local = _CORNER_SIGNS[None] * (boxes[:, None, 3:5] / 2)  # (N, 4, 2): l, w halves
+    c, s = np.cos(boxes[:, 6, None]), np.sin(boxes[:, 6, None])  # (N, 1)
+    x = c * local[..., 0] - s * local[..., 1] + boxes[:, 0, None]
+    y = s * local[..., 0] + c * local[..., 1] + boxes[:, 1, None]
+    return np.stack([x, y], axis=-1)
+
+
 # Outward normals of the five drawable faces of a box.
 _NORMALS = {"front": (1, 0, 0), "rear": (-1, 0, 0), "left": (0, 1, 0), "right": (0, -1, 0), "top": (0, 0, 1)}
 
@@ -70,10 +83,14 @@ class _Builder:
         for face, material in materials.items():
             self.faces.append((_quad(face, *spans[face]), face, material, part, False))
 
-    def detail(self, part: int, face: str, fixed: float, span: tuple[float, float, float, float], material: int) -> None:
+    def detail(
+        self, part: int, face: str, fixed: float, span: tuple[float, float, float, float], material: int
+    ) -> None:
         self.faces.append((_quad(face, fixed, *span), face, material, part, True))
 
-    def mirrored(self, part: int, face: str, fixed: float, span: tuple[float, float, float, float], material: int) -> None:
+    def mirrored(
+        self, part: int, face: str, fixed: float, span: tuple[float, float, float, float], material: int
+    ) -> None:
         """A detail and its mirror image: across y for front/rear faces, across x for the sides."""
         s0, s1, t0, t1 = span
         self.detail(part, face, fixed, span, material)
@@ -140,4 +157,43 @@ def _bus() -> Template:
     return b.build()
 
 
-TEMPLATES: dict[int, Template] = {CLASSES.index("car"): _car(), CLASSES.index("truck"): _truck(), CLASSES.index("bus"): _bus()}
+TEMPLATES: dict[str, Template] = {"car": _car(), "truck": _truck(), "bus": _bus()}
+
+
+@dataclass(frozen=True)
+class TemplateTable:
+    """Every class's template padded to the same F faces, so all vehicles are placed in one pass.
+
+    Indexed by class (CLASSES order): verts (C, F, 4, 3), normals (C, F, 3), material, part (C, F) int,
+    detail, valid (C, F) bool (False on padding), split_axis (C,) int, split_frac (C,) float.
+    """
+
+    verts: np.ndarray
+    normals: np.ndarray
+    material: np.ndarray
+    part: np.ndarray
+    detail: np.ndarray
+    valid: np.ndarray
+    split_axis: np.ndarray
+    split_frac: np.ndarray
+
+
+def _stack(templates: list[Template]) -> TemplateTable:
+    F = max(len(t.verts) for t in templates)
+
+    def pad(a: np.ndarray) -> np.ndarray:
+        return np.concatenate([a, np.zeros((F - len(a),) + a.shape[1:], dtype=a.dtype)])
+
+    return TemplateTable(
+        verts=np.stack([pad(t.verts) for t in templates]),
+        normals=np.stack([pad(t.normals) for t in templates]),
+        material=np.stack([pad(t.material) for t in templates]),
+        part=np.stack([pad(t.part) for t in templates]),
+        detail=np.stack([pad(t.detail) for t in templates]),
+        valid=np.stack([np.arange(F) < len(t.verts) for t in templates]),
+        split_axis=np.array([t.split_axis for t in templates]),
+        split_frac=np.array([t.split_frac for t in templates]),
+    )
+
+
+TABLE = _stack([TEMPLATES[name] for name in CLASSES])

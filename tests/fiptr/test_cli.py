@@ -54,8 +54,6 @@ def test_eval_names_a_corrupt_shard(capsys, tmp_path):
     write_dataset(root, [make_shard(*straight_episode())], ["test"], PRESETS["tiny"])
     shard = root / "episodes" / "ep000000.npz"
     shard.write_bytes(shard.read_bytes()[:-10])
-    code, err = run(
-        capsys, "eval", "--data", str(root), "--predictor", "static", "--out", str(tmp_path / "r.json")
-    )
+    code, err = run(capsys, "eval", "--data", str(root), "--predictor", "static", "--out", str(tmp_path / "r.json"))
     assert code == 2 and "ep000000.npz" in err and "SHA-256" in err
     assert not (tmp_path / "r.json").exists()

@@ -16,9 +16,7 @@ def dataset(tmp_path_factory):
 
 
 def test_static_is_perfect_at_t0_and_worse_later_for_a_moving_car(dataset):
-    result = evaluate(
-        dataset, build_predictor("static", grid=dataset.grid, dt_s=0.5), dataset.grid, progress=False
-    )
+    result = evaluate(dataset, build_predictor("static", grid=dataset.grid, dt_s=0.5), dataset.grid, progress=False)
     frames = result["per_frame"]
     assert frames["0"]["iou_far"] == 1.0 and frames["0"]["vpq_far"] == 1.0
     # the car moves 7 m per frame (longer than itself): from t = 1 only the parked car still matches

@@ -59,9 +59,7 @@ def test_rotation_flow_is_rigid():
 def test_flow_of_every_cell_lands_on_the_same_instance_one_frame_earlier():
     rng = np.random.default_rng(3)
     n = 12
-    now = np.array(
-        [box(*rng.uniform(-40, 40, 2), rng.uniform(-np.pi, np.pi), rng.uniform(4, 12)) for _ in range(n)]
-    )
+    now = np.array([box(*rng.uniform(-40, 40, 2), rng.uniform(-np.pi, np.pi), rng.uniform(4, 12)) for _ in range(n)])
     prev = now.copy()
     prev[:, :2] -= rng.uniform(-3, 3, size=(n, 2))
     prev[:, 6] -= rng.uniform(-0.3, 0.3, size=n)
@@ -88,9 +86,7 @@ def test_absent_previous_box_gives_no_flow():
 
 
 def test_drivable_area_of_a_road_strip_in_a_rotated_ego_frame():
-    quads = np.array(
-        [[[-200, 4], [-200, -4], [200, -4], [200, 4]]], dtype=np.float64
-    )  # 8 m wide road along X
+    quads = np.array([[[-200, 4], [-200, -4], [200, -4], [200, 4]]], dtype=np.float64)  # 8 m wide road along X
     ego_pose = pose_matrix(50.0, 0.0, np.pi / 2)  # the ego faces +Y: the road runs along the ego's y axis
     drivable = rasterise_drivable(GRID, quads, np.linalg.inv(ego_pose))
     xs = GRID.cell_centres()[..., 0]

@@ -1,0 +1,120 @@
+"""The generator end to end on the tiny preset: determinism, labels against the simulator's state, demo."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from fiptr.baselines.reference import build_predictor
+from fiptr.cli import main
+from fiptr.evaluate import evaluate
+from simdata.cameras import build_rig
+from simdata.config import PRESETS
+from simdata.dataset import SimBEVDataset
+from simdata.generate import plan_episodes, scenario_sequence, visible_pixels
+from simdata.geometry import box_corners, invert_pose, transform_boxes
+from simdata.sample import frame_slice
+from simdata.storage import load_shard
+
+CFG = dataclasses.replace(
+    PRESETS["tiny"], episodes=3, sim=dataclasses.replace(PRESETS["tiny"].sim, frames_per_episode=9)
+)
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory):
+    from simdata.generate import generate_dataset
+
+    root = tmp_path_factory.mktemp("gen")
+    generate_dataset(CFG, root / "a", workers=1, progress=False)
+    generate_dataset(CFG, root / "b", workers=2, progress=False)
+    return root
+
+
+def test_same_seed_gives_bit_identical_shards_and_manifest(generated):
+    a, b = generated / "a", generated / "b"
+    assert (a / "manifest.json").read_bytes() == (b / "manifest.json").read_bytes()
+    for rec in json.loads((a / "manifest.json").read_text())["episodes"]:
+        assert (a / rec["file"]).read_bytes() == (b / rec["file"]).read_bytes()
+
+
+def test_plan_mixes_scenarios_and_holds_out_val_and_test():
+    specs = plan_episodes(PRESETS["tiny"])
+    assert [s.seed for s in specs] == list(range(6))
+    assert len({s.scenario for s in specs}) >= 4
+    assert sorted(s.split for s in specs).count("train") == 4
+    assert {s.split for s in specs} == {"train", "val", "test"}
+    seq = scenario_sequence({"highway": 3.0, "merge": 1.0}, 8)
+    assert seq.count("highway") == 6 and seq.count("merge") == 2
+
+
+def test_labels_agree_with_the_simulator_state(generated):
+    root = generated / "a"
+    ds = SimBEVDataset(root, "train", cameras=False)
+    grid = ds.grid
+    checked = 0
+    for i in range(len(ds)):
+        record, present = ds.window(i)
+        shard = load_shard(root / record["file"])
+        sample = ds[i]
+        sl = frame_slice(shard, present)
+        world_boxes = shard["boxes"][sl]
+        tracks = shard["box_track_id"][sl].tolist()
+        ego_boxes = transform_boxes(invert_pose(shard["ego_pose"][present]), world_boxes)
+        for k, inst_id in zip(sample["track_ids"].tolist(), sample["instance_ids"].tolist()):
+            box = ego_boxes[tracks.index(k)]
+            assert sample["boxes"][inst_id - 1].numpy() == pytest.approx(box.astype(np.float32), abs=1e-4)
+            cells = np.argwhere(sample["instance"][0].numpy() == inst_id)  # (row, col)
+            if len(cells) == 0:
+                continue  # fully overdrawn by an overlapping (crashed) vehicle
+            xy = grid.cell_to_ego(cells[:, ::-1])
+            corners = box_corners(box[None])[0]
+            assert (xy >= corners.min(0) - 1e-6).all() and (xy <= corners.max(0) + 1e-6).all()
+            checked += 1
+    assert checked > 10
+
+
+def test_visible_pixels_and_depth_agree_with_the_rendered_images(generated):
+    root = generated / "a"
+    rec = json.loads((root / "manifest.json").read_text())["episodes"][0]
+    shard = load_shard(root / rec["file"])
+    rig = build_rig(CFG.camera)
+    f = 4
+    sl = frame_slice(shard, f)
+    tracks = shard["box_track_id"][sl]
+    assert np.array_equal(shard["box_visible_px"][sl], visible_pixels(shard["camera_instance"][f], tracks))
+    ego_boxes = transform_boxes(invert_pose(shard["ego_pose"][f]), shard["boxes"][sl])
+    seen = 0
+    for cam in range(6):
+        ids = shard["camera_instance"][f, cam]
+        depth = shard["depth"][f, cam].astype(np.float32)
+        for k, box in zip(tracks, ego_boxes):
+            mask = ids == k
+            if mask.sum() < 3:
+                continue
+            # every pixel of a vehicle lies between its nearest and farthest corner depth in this camera
+            corners = np.concatenate([np.c_[box_corners(box[None])[0], np.full(4, z)] for z in (0.0, box[5])])
+            _, z, _ = rig.project(corners)
+            assert depth[mask].min() >= z[cam].min() - 0.1
+            assert depth[mask].max() <= z[cam].max() + 0.1
+            seen += 1
+    assert seen > 0
+
+
+def test_static_scores_one_at_t0_and_constant_velocity_beats_it_later(generated):
+    ds = SimBEVDataset(generated / "a", "train", cameras=False)
+    static = evaluate(ds, build_predictor("static", grid=ds.grid, dt_s=0.5), ds.grid, progress=False)
+    cv = evaluate(ds, build_predictor("constant-velocity", grid=ds.grid, dt_s=0.5), ds.grid, progress=False)
+    assert static["per_frame"]["0"]["iou_far"] == 1.0 and static["per_frame"]["0"]["vpq_far"] == 1.0
+    assert cv["per_frame"]["0"]["vpq_far"] == 1.0
+    assert cv["per_frame"]["4"]["vpq_far"] > static["per_frame"]["4"]["vpq_far"]
+
+
+def test_demo_runs_end_to_end(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "demo"), "--workers", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "constant-velocity" in out
+    result = json.loads((tmp_path / "demo" / "eval_static.json").read_text())
+    assert result["per_frame"]["0"]["vpq_near"] == 1.0
+    assert (tmp_path / "demo" / "sample.png").stat().st_size > 10_000

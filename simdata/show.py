@@ -103,7 +103,7 @@ def _draw_boxes(img: np.ndarray, sample: dict[str, Any], grid: BEVGrid, scale: f
 
 
 def _label(img: np.ndarray, text: str, scale: float = 0.42) -> None:
-    cv2.putText(img, text, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3, cv2.LINE_AA)
+    cv2.putText(img, text, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 2, cv2.LINE_AA)
     cv2.putText(img, text, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA)
 
 

@@ -15,15 +15,23 @@ from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
 
 from simdata.config import SCENARIOS, SimConfig
-from simdata.geometry import wrap_angle, yaw_of
+from simdata.geometry import invert_pose, transform_points, wrap_angle, yaw_of
 from simdata.scene import EpisodeTrace
 from simdata.sim import Episode, simulate_episode
-from simdata.sim.bench import in_bev
 from simdata.sim.fastroad import FastRoadNetwork, make_fast
 from simdata.sim.pristine import class_attribute_drift, restore_class_attributes
 from simdata.sim.road import road_geometry
 from simdata.sim.traffic import footprint, footprints
 from simdata.sim.vehicles import BODIES, CAR, SimVehicle, footprints_overlap
+
+
+def in_bev(ego_pose: np.ndarray, boxes: np.ndarray) -> int:
+    """How many box centres lie in the 100 m x 100 m square around the ego."""
+    if len(boxes) == 0:
+        return 0
+    xy = transform_points(invert_pose(ego_pose), boxes[:, :2])
+    return int((np.abs(xy) < 50.0).all(axis=1).sum())
+
 
 SHORT = dataclasses.replace(SimConfig(), frames_per_episode=8)
 

@@ -225,13 +225,15 @@ def apply_overrides(cfg: T, overrides: list[str]) -> T:
             value: Any = json.loads(raw)
         except json.JSONDecodeError:
             value = raw
-        node = data
+        node, hint = data, type(cfg)  # walk the values and the field types together
         parts = key.split(".")
         for part in parts[:-1]:
-            if not isinstance(node.get(part), dict):
+            fields = typing.get_type_hints(hint) if dataclasses.is_dataclass(hint) else {}
+            if part not in fields or not isinstance(node.get(part), dict):
                 raise ValueError(f"--set {key}: unknown key {part!r}")
-            node = node[part]
-        if parts[-1] not in node:
+            node, hint = node[part], fields[part]
+        # a mapping field (sim.scenario_weights) takes new keys; its own check names what is allowed
+        if parts[-1] not in node and typing.get_origin(hint) is not dict:
             raise ValueError(f"--set {key}: unknown key {parts[-1]!r}")
         node[parts[-1]] = value
     return from_dict(type(cfg), data)

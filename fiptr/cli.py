@@ -7,7 +7,7 @@ import argparse
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from fiptr.baselines.reference import PREDICTORS
 from simdata.config import PRESETS
@@ -81,24 +81,67 @@ def cmd_show(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
 
 def cmd_eval(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from fiptr.baselines.reference import build_predictor
     from fiptr.evaluate import evaluate
     from simdata.dataset import SimBEVDataset
     from simdata.storage import DatasetError, write_json_atomic
 
+    state = None
+    if args.checkpoint is not None:
+        from fiptr.train import load_checkpoint
+
+        try:
+            state = load_checkpoint(args.checkpoint)
+        except (FileNotFoundError, RuntimeError, KeyError) as e:
+            fail(parser, f"--checkpoint {args.checkpoint}: {e}")
+    cameras = state is not None and state["config"]["model"]["encoder"]["input"] == "cameras"
     try:
-        ds = SimBEVDataset(args.data, args.split, cameras=False)
+        ds = SimBEVDataset(args.data, args.split, cameras=cameras)
     except DatasetError as e:
         fail(parser, str(e))
     if len(ds) == 0:
         fail(parser, f"--split {args.split}: {args.data} has no samples in this split")
-    predict = build_predictor(args.predictor, grid=ds.grid, dt_s=ds.config.sim.keyframe_s)
-    result = evaluate(ds, predict, ds.grid, progress=not args.quiet)
-    result = {**result, "predictor": args.predictor, "data": str(args.data), "split": args.split}
+    if state is not None:
+        from fiptr.evaluate import evaluate_model
+        from fiptr.train import model_from_checkpoint
+
+        if state["data_config"]["grid"] != ds.manifest["config"]["grid"]:
+            fail(parser, f"--checkpoint {args.checkpoint} was trained on another BEV grid than {args.data}'s")
+        model, run = model_from_checkpoint(state, args.device)
+        name = str(args.checkpoint)
+        result = evaluate_model(model, ds, device=args.device, threshold=run.model.mask_threshold,
+                                amp=run.train.amp == "bf16", progress=not args.quiet)  # fmt: skip
+        draw_predictions(model, ds, args.out, args.pictures, args.device, run.model.mask_threshold)
+    else:
+        from fiptr.baselines.reference import build_predictor
+
+        name = args.predictor
+        predict = build_predictor(args.predictor, grid=ds.grid, dt_s=ds.config.sim.keyframe_s)
+        result = evaluate(ds, predict, ds.grid, progress=not args.quiet)
+    result = {**result, "predictor": name, "data": str(args.data), "split": args.split}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(args.out, result)
-    print(format_scores(args.predictor, result))
+    print(format_scores(Path(name).parent.name or name, result))
     return 0
+
+
+def draw_predictions(model: Any, ds: Any, out: Path, count: int, device: str, threshold: float) -> None:
+    """PNGs of the first `count` evenly spaced samples: ground truth above prediction, t = 0..4 across."""
+    import torch
+
+    from fiptr.model.inference import predict_instances
+    from fiptr.pictures import prediction_strip
+    from simdata.dataset import collate
+    from simdata.show import write_png
+
+    for k in range(count):
+        i = k * len(ds) // max(count, 1)
+        batch = collate([ds[i]])
+        batch = {key: [x.to(device) for x in v] if isinstance(v, list) else v.to(device) for key, v in batch.items()}
+        with torch.no_grad():
+            o = model(batch)
+        pred = predict_instances(o["pred_logits"], o["pred_masks"], threshold)[0].cpu().numpy()
+        strip = prediction_strip(batch["instance"][0].cpu().numpy(), pred, batch["drivable"][0].cpu().numpy())
+        write_png(out.with_name(f"{out.stem}_sample{i}.png"), strip)
 
 
 def format_scores(name: str, r: dict) -> str:
@@ -106,6 +149,41 @@ def format_scores(name: str, r: dict) -> str:
         f"{name:>18}: IoU near {100 * r['iou_near']:5.1f} far {100 * r['iou_far']:5.1f} | "
         f"VPQ near {100 * r['vpq_near']:5.1f} far {100 * r['vpq_far']:5.1f}  ({r['samples']} samples)"
     )
+
+
+def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    import dataclasses
+
+    import torch
+
+    from fiptr.config import PRESETS as RUN_PRESETS
+    from fiptr.train import CHECKPOINT, train
+    from simdata.config import apply_overrides
+    from simdata.storage import DatasetError, read_manifest
+
+    try:
+        run = RUN_PRESETS[args.preset]
+        model = dataclasses.replace(run.model, encoder=dataclasses.replace(run.model.encoder, input=args.input,
+                                                                           kind=args.encoder))  # fmt: skip
+        run = dataclasses.replace(run, model=model)
+        if args.steps is not None:
+            run = dataclasses.replace(run, train=dataclasses.replace(run.train, steps=args.steps))
+        run = apply_overrides(run, args.set)
+        read_manifest(args.data)
+    except (ValueError, DatasetError) as e:
+        fail(parser, str(e))
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        fail(parser, f"--device {args.device}: CUDA is not available on this machine")
+    if (args.out / CHECKPOINT).exists() and not args.resume:
+        fail(parser, f"--out {args.out}: holds a run ({CHECKPOINT}); pass --resume to continue it or choose another")
+    if run.model.encoder.kind == "bevformer":
+        fail(parser, "--encoder bevformer: not implemented yet (its own issue); use bevdet4d")
+    try:
+        result = train(run, args.data, args.out, device=args.device, resume=args.resume, progress=not args.quiet)
+    except ValueError as e:
+        fail(parser, str(e))
+    print(format_scores("val", result))
+    return 0
 
 
 def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -142,13 +220,36 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
     p.add_argument("--out", type=Path, required=True, help="PNG file to write")
     p.set_defaults(func=cmd_show)
 
-    p = subs["eval"] = sub.add_parser("eval", help="score a predictor (IoU, VPQ near and far)")
+    p = subs["eval"] = sub.add_parser("eval", help="score a checkpoint or a reference predictor (IoU, VPQ near/far)")
     p.add_argument("--data", type=Path, required=True)
-    p.add_argument("--predictor", choices=PREDICTORS, required=True)
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--checkpoint", type=Path, help="RUN/checkpoint.pt written by fiptr train")
+    what.add_argument("--predictor", choices=PREDICTORS)
+    p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
+    p.add_argument("--pictures", type=non_negative_int, default=3, help="prediction pictures to write beside --out")
     p.add_argument("--split", choices=("train", "val", "test"), default="test")
     p.add_argument("--out", type=Path, required=True, help="metrics JSON to write")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_eval)
+
+    p = subs["train"] = sub.add_parser("train", help="train FipTR")
+    p.add_argument("--data", type=Path, required=True, help="dataset folder (fiptr generate)")
+    p.add_argument("--out", type=Path, required=True, help="run folder: metrics.jsonl, checkpoint.pt")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="small")
+    p.add_argument("--steps", type=positive_int)
+    p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
+    p.add_argument("--input", choices=("cameras", "oracle-bev"), default="cameras")
+    p.add_argument("--encoder", choices=("bevdet4d", "bevformer"), default="bevdet4d")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config field, e.g. train.amp=bf16 or model.decoder.queries=40 (repeatable)",
+    )
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_train)
 
     p = subs["demo"] = sub.add_parser("demo", help="the main job: generate tiny, evaluate, draw")
     p.add_argument("--out", type=Path, default=Path("runs/demo"))

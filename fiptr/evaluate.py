@@ -6,6 +6,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from fiptr.metrics import InstanceMetrics
@@ -51,4 +52,39 @@ def evaluate(
     for sample in tqdm(samples, desc="eval", unit="sample", disable=not progress, dynamic_ncols=True):
         gt = np.asarray(sample["instance"])
         metrics.update(predict(sample)[None], gt[None])
+    return metrics.compute()
+
+
+@torch.no_grad()
+def evaluate_model(
+    model: torch.nn.Module,
+    dataset: Any,
+    *,
+    device: torch.device | str = "cpu",
+    threshold: float = 0.3,
+    batch_size: int = 4,
+    limit: int | None = None,
+    amp: bool = False,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Score a FipTR model on (the first `limit` samples of) a SimBEVDataset, batched."""
+    from torch.utils.data import DataLoader, Subset
+
+    from fiptr.model.inference import predict_instances
+    from simdata.dataset import collate
+
+    was_training = model.training
+    model.eval()
+    dev = torch.device(device)
+    subset = dataset if limit is None else Subset(dataset, range(min(limit, len(dataset))))
+    # its own generator: iterating a DataLoader draws a seed, which must not come from the training RNG
+    loader = DataLoader(subset, batch_size=batch_size, collate_fn=collate, generator=torch.Generator())
+    metrics = RangeMetrics(dataset.grid)
+    for batch in tqdm(loader, desc="eval", unit="batch", disable=not progress, dynamic_ncols=True):
+        batch = {k: [x.to(dev) for x in v] if isinstance(v, list) else v.to(dev) for k, v in batch.items()}
+        with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=amp):
+            out = model(batch)
+        pred = predict_instances(out["pred_logits"].float(), out["pred_masks"].float(), threshold)
+        metrics.update(pred.cpu().numpy(), batch["instance"].cpu().numpy())
+    model.train(was_training)
     return metrics.compute()

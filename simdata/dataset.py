@@ -92,6 +92,10 @@ class SimBEVDataset(Dataset):
         return self.records[k], present
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        return self.get(i, self.epoch)
+
+    def get(self, i: int, epoch: int) -> dict[str, torch.Tensor]:
+        """Sample i with the augmentation draws of `epoch`."""
         if not 0 <= i < len(self):
             raise IndexError(f"sample {i} out of range for {len(self)} samples")
         k, present = self.index[i]
@@ -101,7 +105,7 @@ class SimBEVDataset(Dataset):
             past = slice(present - self.config.labels.past_frames + 1, present + 1)
             images = shard["images"][past].astype(np.float32)  # (T_in, 6, 3, h, w)
             if self.augment:
-                images = self._augment(images, np.random.default_rng([self.seed, self.epoch, i]))
+                images = self._augment(images, np.random.default_rng([self.seed, epoch, i]))
             T_in = images.shape[0]
             sample["images"] = (images - IMAGE_MEAN[:, None, None]) / IMAGE_STD[:, None, None]
             sample["intrinsics"] = np.repeat(shard["intrinsics"][None], T_in, 0).astype(np.float32)

@@ -1,0 +1,187 @@
+"""Typed, frozen configuration of the FipTR model and its training, with presets per dataset preset.
+
+Defaults are the paper's / the released code's where they fit a CPU; the presets shrink widths and counts, with
+the reason beside each.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+ENCODERS = ("bevdet4d", "bevformer")
+INPUTS = ("cameras", "oracle-bev")
+MATCHING = ("multi", "single", "none")
+MASK_LOSSES = ("focal", "bce")
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """Temporal BEV encoder: camera backbone + LSS + ego-motion aligned fusion, or the oracle-bev CNN."""
+
+    kind: str = "bevdet4d"
+    input: str = "cameras"
+    backbone_channels: tuple[int, ...] = (32, 64, 128, 256)  # ResNet-style stage widths (strides 4, 8, 16, 32)
+    backbone_blocks: tuple[int, ...] = (1, 1, 2, 1)
+    neck_channels: int = 128  # image features after the neck, at stride 16
+    bev_channels: int = 64  # per-frame BEV features out of LSS
+    depth_min_m: float = 1.0
+    depth_max_m: float = 60.0
+    depth_bins: int = 59
+    depth_supervision: bool = False  # BEVDepth's idea: supervise the depth distribution with rendered depth
+
+    def __post_init__(self) -> None:
+        if self.kind not in ENCODERS:
+            raise ValueError(f"encoder.kind must be one of {', '.join(ENCODERS)}, got {self.kind!r}")
+        if self.input not in INPUTS:
+            raise ValueError(f"encoder.input must be one of {', '.join(INPUTS)}, got {self.input!r}")
+        if len(self.backbone_channels) != len(self.backbone_blocks):
+            raise ValueError("encoder.backbone_channels and encoder.backbone_blocks must have the same length")
+        if not 0 < self.depth_min_m < self.depth_max_m or self.depth_bins < 2:
+            raise ValueError("encoder depth range must satisfy 0 < depth_min_m < depth_max_m and depth_bins >= 2")
+
+
+@dataclass(frozen=True)
+class PredictorConfig:
+    """Flow-aware BEV predictor: unified future queries, per-step flow CNNs and FADA layers."""
+
+    layers: int = 4  # per future step
+    heads: int = 8
+    points: int = 4
+    ffn_dim: int = 512
+    dropout: float = 0.1
+    use_flow: bool = True  # False: vanilla deformable attention (the ablation)
+    share_flow_cnn: bool = False  # ablation: one flow CNN for every step
+
+
+@dataclass(frozen=True)
+class DecoderConfig:
+    """Instance masks decoder: instance queries, deformable DETR decoder, class/box heads, per-frame masks."""
+
+    queries: int = 500
+    layers: int = 6
+    heads: int = 8
+    points: int = 4
+    ffn_dim: int = 512
+    dropout: float = 0.1
+    share_mask_heads: bool = False  # ablation: one context CNN and one query MLP for every frame
+
+
+@dataclass(frozen=True)
+class MatcherConfig:
+    """Future instance matching (Hungarian): focal class cost + L1 box cost + dice summed over frames."""
+
+    mode: str = "multi"  # "single": dice at t = 0 only; "none": detection cost only
+    cost_class: float = 2.0
+    cost_box: float = 0.25
+    cost_dice: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.mode not in MATCHING:
+            raise ValueError(f"matcher.mode must be one of {', '.join(MATCHING)}, got {self.mode!r}")
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Loss weights (the released code's defaults), applied in one place (fiptr.model.losses.weighted_sum)."""
+
+    mask_loss: str = "focal"
+    cls: float = 2.0
+    box: float = 0.25
+    mask: float = 10.0
+    dice: float = 1.0
+    flow: float = 0.1
+    depth: float = 1.0
+    aux: bool = True  # detection losses on the earlier decoder layers
+
+    def __post_init__(self) -> None:
+        if self.mask_loss not in MASK_LOSSES:
+            raise ValueError(f"loss.mask_loss must be one of {', '.join(MASK_LOSSES)}, got {self.mask_loss!r}")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    embed_dim: int = 256
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    predictor: PredictorConfig = field(default_factory=PredictorConfig)
+    decoder: DecoderConfig = field(default_factory=DecoderConfig)
+    matcher: MatcherConfig = field(default_factory=MatcherConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    mask_threshold: float = 0.3  # inference: a cell is foreground where max_q score_q * sigmoid(mask_q) > this
+
+    def __post_init__(self) -> None:
+        for name, heads in (("predictor", self.predictor.heads), ("decoder", self.decoder.heads)):
+            if self.embed_dim % heads:
+                raise ValueError(f"embed_dim {self.embed_dim} must be divisible by {name}.heads {heads}")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    steps: int = 20000
+    batch_size: int = 8
+    lr: float = 2e-4
+    weight_decay: float = 0.01
+    grad_clip: float = 35.0
+    warmup_steps: int = 500
+    min_lr_ratio: float = 1e-3
+    log_every: int = 10
+    val_every: int = 1000
+    val_samples: int = 64  # validation IoU/VPQ on this many val samples (all of them at the end)
+    workers: int = 2
+    seed: int = 0
+    amp: str = "none"  # "bf16": autocast on CPU and GPU
+
+    def __post_init__(self) -> None:
+        if self.amp not in ("none", "bf16"):
+            raise ValueError(f"train.amp must be 'none' or 'bf16', got {self.amp!r}")
+        if self.steps < 1 or self.batch_size < 1:
+            raise ValueError("train.steps and train.batch_size must be >= 1")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """What `fiptr train` resolves and stores in the checkpoint."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+def _small_model(**encoder: object) -> ModelConfig:
+    return ModelConfig(
+        embed_dim=64,
+        encoder=dataclasses.replace(EncoderConfig(), **encoder),  # type: ignore[arg-type]
+        # no dropout in the 100 x 100 predictor: drawing its masks cost ~0.7 s of a 2.5 s step on this CPU
+        predictor=PredictorConfig(layers=2, heads=4, points=4, ffn_dim=128, dropout=0.0),
+        decoder=DecoderConfig(queries=60, layers=3, heads=4, points=4, ffn_dim=128),
+    )
+
+
+PRESETS: dict[str, RunConfig] = {
+    # Seconds per step on a laptop CPU: tests and CI.
+    "tiny": RunConfig(
+        model=ModelConfig(
+            embed_dim=32,
+            encoder=EncoderConfig(
+                backbone_channels=(8, 16, 32, 32),
+                backbone_blocks=(1, 1, 1, 1),
+                neck_channels=32,
+                bev_channels=16,
+                depth_bins=16,
+            ),
+            predictor=PredictorConfig(layers=1, heads=4, points=2, ffn_dim=64),
+            decoder=DecoderConfig(queries=20, layers=2, heads=4, points=2, ffn_dim=64),
+        ),
+        train=TrainConfig(steps=30, batch_size=2, warmup_steps=5, log_every=5, val_every=15, val_samples=4, workers=0),
+    ),
+    # The CPU benchmark (100 x 100 grid at 1 m): 64 channels, 60 queries (samples hold ~11 targets, at most ~35),
+    # 2 FADA layers per step and 3 decoder layers, so a step of 4 samples stays near a few seconds on 2 cores.
+    "small": RunConfig(
+        model=_small_model(backbone_channels=(16, 32, 64, 128), neck_channels=64, bev_channels=32, depth_bins=30),
+        train=TrainConfig(steps=3000, batch_size=4, warmup_steps=200, log_every=10, val_every=500, val_samples=64),
+    ),
+    # The paper's sizes (200 x 200 at 0.5 m, 256 channels, 500 queries, 6 + 4 x 4 layers), for a GPU.
+    "paper": RunConfig(
+        model=ModelConfig(),
+        train=TrainConfig(steps=60000, batch_size=8, warmup_steps=500, val_every=5000, val_samples=500),
+    ),
+}

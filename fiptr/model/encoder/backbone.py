@@ -1,0 +1,112 @@
+"""Camera image features for LSS: a ResNet-style backbone (BasicBlocks, strides 4..32) and the FPN_LSS-style neck.
+
+Written here with no pretrained weights: the synthetic renders are far from ImageNet, and the CPU presets are too
+narrow for any released checkpoint anyway.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+STRIDES = (4, 8, 16, 32)
+
+
+def conv_bn_relu(in_channels: int, out_channels: int, *, stride: int = 1, dilation: int = 1) -> nn.Sequential:
+    """conv3x3 (no bias, BN follows) -> BN -> ReLU; padding keeps the size at stride 1."""
+    return nn.Sequential(
+        nn.Conv2d(in_channels, out_channels, 3, stride=stride, padding=dilation, dilation=dilation, bias=False),
+        nn.BatchNorm2d(out_channels),
+        nn.ReLU(inplace=True),
+    )
+
+
+class BasicBlock(nn.Module):
+    """ResNet's two-conv residual block; a 1x1 conv + BN projects the shortcut when the shape changes.
+
+    [B, in_channels, H, W] -> [B, out_channels, ceil(H / stride), ceil(W / stride)].
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, *, stride: int = 1, dilation: int = 1) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(in_channels, out_channels, 3, stride=stride, padding=dilation, dilation=dilation,
+                               bias=False)  # fmt: skip
+        self.bn1 = nn.BatchNorm2d(out_channels)
+        self.conv2 = nn.Conv2d(out_channels, out_channels, 3, padding=dilation, dilation=dilation, bias=False)
+        self.bn2 = nn.BatchNorm2d(out_channels)
+        self.shortcut: nn.Module = nn.Identity()
+        if stride != 1 or in_channels != out_channels:
+            self.shortcut = nn.Sequential(
+                nn.Conv2d(in_channels, out_channels, 1, stride=stride, bias=False), nn.BatchNorm2d(out_channels)
+            )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = F.relu(self.bn1(self.conv1(x)), inplace=True)
+        y = self.bn2(self.conv2(y))
+        return F.relu(y + self.shortcut(x), inplace=True)
+
+
+class ResNetBackbone(nn.Module):
+    """A two-conv stride-4 stem and four stages of BasicBlocks at strides 4, 8, 16, 32.
+
+    Args:
+        channels: the four stage widths; the stem has the first.
+        blocks: BasicBlocks per stage.
+
+    forward: images [B, 3, h, w] -> list of four maps [B, channels[i], ceil(h / s), ceil(w / s)], s = 4, 8, 16, 32.
+    """
+
+    def __init__(self, channels: tuple[int, ...], blocks: tuple[int, ...]) -> None:
+        super().__init__()
+        if len(channels) != len(STRIDES) or len(blocks) != len(STRIDES):
+            raise ValueError(f"the backbone has {len(STRIDES)} stages (strides {STRIDES}), got {len(channels)} widths")
+        if min(blocks) < 1:
+            raise ValueError(f"every backbone stage needs at least one block, got {blocks}")
+        self.channels = tuple(channels)
+        # Two 3x3 stride-2 convs instead of ResNet's conv7x7/2 + maxpool: at these narrow widths the 7x7 stem
+        # alone was about a third of the backbone's FLOPs. Its receptive field (7 px instead of 11) is made up
+        # by the stride-4 blocks.
+        stem_width = max(channels[0] // 2, 8)
+        self.stem = nn.Sequential(
+            conv_bn_relu(3, stem_width, stride=2), conv_bn_relu(stem_width, channels[0], stride=2)
+        )
+        stages = []
+        in_channels = channels[0]
+        for i, (width, count) in enumerate(zip(channels, blocks)):
+            stride = 1 if i == 0 else 2  # the stem already reached stride 4
+            layers = [BasicBlock(in_channels, width, stride=stride)]
+            layers += [BasicBlock(width, width) for _ in range(count - 1)]
+            stages.append(nn.Sequential(*layers))
+            in_channels = width
+        self.stages = nn.ModuleList(stages)
+
+    def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
+        x = self.stem(images)
+        feats = []
+        for stage in self.stages:
+            x = stage(x)
+            feats.append(x)
+        return feats
+
+
+def feature_size(image_hw: tuple[int, int], stride: int) -> tuple[int, int]:
+    """(h, w) of the backbone map at `stride`: every stride-2 conv3x3 (padding 1) gives ceil(size / 2)."""
+    h, w = image_hw
+    return -(-h // stride), -(-w // stride)
+
+
+class LSSNeck(nn.Module):
+    """FPN_LSS (inverse): upsample the stride-32 map to the stride-16 map's size, concatenate, two conv-BN-ReLU.
+
+    forward: (c16 [B, in16, h16, w16], c32 [B, in32, h32, w32]) -> [B, out_channels, h16, w16].
+    """
+
+    def __init__(self, in16: int, in32: int, out_channels: int) -> None:
+        super().__init__()
+        self.fuse = nn.Sequential(conv_bn_relu(in16 + in32, out_channels), conv_bn_relu(out_channels, out_channels))
+
+    def forward(self, c16: torch.Tensor, c32: torch.Tensor) -> torch.Tensor:
+        # Resize to c16's size rather than x2: an image side that is not a multiple of 32 makes h32 != h16 / 2.
+        up = F.interpolate(c32, size=c16.shape[-2:], mode="bilinear", align_corners=True)
+        return self.fuse(torch.cat([c16, up], dim=1))  # (B, out_channels, h16, w16)

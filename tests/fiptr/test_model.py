@@ -1,0 +1,106 @@
+"""FipTR as a whole on the tiny preset: shapes, gradients everywhere, overfitting one batch, the decoder alone."""
+
+import dataclasses
+
+import pytest
+import torch
+
+from fiptr.config import PRESETS
+from fiptr.model.decoder import InstanceMasksDecoder
+from fiptr.model.fiptr import build_model, build_targets
+from fiptr.model.losses import build_criterion, weighted_sum
+from simdata.config import CLASSES
+from simdata.config import PRESETS as DATA_PRESETS
+from simdata.dataset import SimBEVDataset, collate
+
+DATA = DATA_PRESETS["tiny"]
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    from simdata.generate import generate_dataset
+
+    root = tmp_path_factory.mktemp("model") / "ds"
+    cfg = dataclasses.replace(DATA, episodes=3)
+    generate_dataset(cfg, root, workers=1, progress=False)
+    return SimBEVDataset(root, "train")
+
+
+def batch_of(dataset, n=2):
+    return collate([dataset[i] for i in range(n)])
+
+
+def model_cfg(input_="cameras", **loss):
+    cfg = PRESETS["tiny"].model
+    return dataclasses.replace(
+        cfg,
+        encoder=dataclasses.replace(cfg.encoder, input=input_, depth_supervision=input_ == "cameras"),
+        loss=dataclasses.replace(cfg.loss, **loss),
+    )
+
+
+def losses_of(model, cfg, batch, grid):
+    out = model(batch)
+    criterion = build_criterion(cfg.matcher, cfg.loss, num_classes=len(CLASSES))
+    terms = criterion(out, build_targets(batch, grid), flow=batch["flow"][:, 1:], flow_mask=batch["flow_mask"][:, 1:])
+    if "depth_logits" in out:
+        from fiptr.model.encoder import depth_loss
+
+        e = cfg.encoder
+        terms["loss_depth"] = depth_loss(
+            out["depth_logits"], batch["depth"], depth_min_m=e.depth_min_m, depth_max_m=e.depth_max_m
+        )
+    return out, terms, weighted_sum(terms, cfg.loss)
+
+
+@pytest.mark.parametrize("input_", ["cameras", "oracle-bev"])
+def test_forward_shapes_and_every_parameter_gets_a_gradient(dataset, input_):
+    torch.manual_seed(0)
+    cfg = model_cfg(input_)
+    model = build_model(cfg, dataset.config)
+    batch = batch_of(dataset)
+    out, terms, total = losses_of(model, cfg, batch, dataset.grid)
+    B, Q, T, H, W = 2, cfg.decoder.queries, 5, 80, 80
+    assert out["pred_logits"].shape == (B, Q, len(CLASSES))
+    assert out["pred_boxes"].shape == (B, Q, 10)
+    assert out["pred_masks"].shape == (B, Q, T, H, W)
+    assert out["pred_flow"].shape == (B, 4, 2, H, W)
+    assert len(out["aux_outputs"]) == cfg.decoder.layers - 1
+    assert torch.isfinite(total)
+    total.backward()
+    assert not [n for n, p in model.named_parameters() if p.grad is None]
+    # zero-initialised box outputs (as Deformable DETR) block the gradient of the layers below them at init:
+    # after one step every parameter must receive a non-zero gradient
+    torch.optim.SGD(model.parameters(), lr=1e-3).step()
+    model.zero_grad()
+    losses_of(model, cfg, batch, dataset.grid)[2].backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
+    assert not missing, f"parameters without gradient: {missing[:8]}"
+
+
+def test_overfitting_one_batch_lowers_the_loss_by_a_large_margin(dataset):
+    torch.manual_seed(0)
+    cfg = model_cfg("oracle-bev")
+    model = build_model(cfg, dataset.config)
+    batch = batch_of(dataset)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=2e-3)
+    first = None
+    for _ in range(40):
+        _, _, total = losses_of(model, cfg, batch, dataset.grid)
+        first = first if first is not None else total.item()
+        optimizer.zero_grad()
+        total.backward()
+        optimizer.step()
+    assert total.item() < 0.5 * first, (first, total.item())
+
+
+def test_shared_mask_heads_are_one_module():
+    kwargs = dict(embed_dim=16, num_queries=4, num_classes=3, frames=5, layers=2, heads=4, points=2, ffn_dim=32)
+    shared = InstanceMasksDecoder(**kwargs, share_mask_heads=True)
+    separate = InstanceMasksDecoder(**kwargs)
+    n = sum(p.numel() for p in shared.mask_heads[0].parameters())
+    assert sum(p.numel() for p in separate.parameters()) - sum(p.numel() for p in shared.parameters()) == 4 * n
+    out = shared(torch.randn(2, 5, 16, 6, 7))
+    assert out["pred_masks"].shape == (2, 4, 5, 6, 7)
+    # boxes' centres are normalised reference points: inside (0, 1)
+    assert ((out["pred_boxes"][..., :2] > 0) & (out["pred_boxes"][..., :2] < 1)).all()

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from fiptr.baselines.reference import PREDICTORS
+from fiptr.demo import DEMO_STEPS
 from simdata.config import PRESETS
 
 
@@ -189,7 +190,7 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from fiptr.demo import run_demo
 
-    return run_demo(args.out, workers=args.workers)
+    return run_demo(args.out, workers=args.workers, steps=args.steps)
 
 
 def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
@@ -254,6 +255,7 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
     p = subs["demo"] = sub.add_parser("demo", help="the main job: generate tiny, evaluate, draw")
     p.add_argument("--out", type=Path, default=Path("runs/demo"))
     p.add_argument("--workers", type=positive_int, default=2)
+    p.add_argument("--steps", type=positive_int, default=DEMO_STEPS, help="FipTR training steps")
     p.set_defaults(func=cmd_demo)
     return parser, subs
 

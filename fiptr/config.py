@@ -108,8 +108,14 @@ class ModelConfig:
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     mask_threshold: float = 0.3  # inference: a cell is foreground where max_q score_q * sigmoid(mask_q) > this
+    # The predictor and decoder run on the label grid pooled by this factor; mask logits and flow are upsampled
+    # back to the label grid. 1 is the paper's design; 2 quarters their cost for the CPU presets (measured on
+    # small/oracle-bev in 15 min: VPQ 23.5/9.6 near/far, against 17.0/5.4 with full-resolution mask heads).
+    bev_stride: int = 1
 
     def __post_init__(self) -> None:
+        if self.bev_stride < 1:
+            raise ValueError(f"bev_stride must be >= 1, got {self.bev_stride}")
         for name, heads in (("predictor", self.predictor.heads), ("decoder", self.decoder.heads)):
             if self.embed_dim % heads:
                 raise ValueError(f"embed_dim {self.embed_dim} must be divisible by {name}.heads {heads}")
@@ -153,6 +159,7 @@ def _small_model(**encoder: object) -> ModelConfig:
         # no dropout in the 100 x 100 predictor: drawing its masks cost ~0.7 s of a 2.5 s step on this CPU
         predictor=PredictorConfig(layers=2, heads=4, points=4, ffn_dim=128, dropout=0.0),
         decoder=DecoderConfig(queries=60, layers=3, heads=4, points=4, ffn_dim=128),
+        bev_stride=2,  # predictor and decoder at 50 x 50 (2 m cells): most of a training step's cost
     )
 
 
@@ -177,7 +184,12 @@ PRESETS: dict[str, RunConfig] = {
     # 2 FADA layers per step and 3 decoder layers, so a step of 4 samples stays near a few seconds on 2 cores.
     "small": RunConfig(
         model=_small_model(backbone_channels=(16, 32, 64, 128), neck_channels=64, bev_channels=32, depth_bins=30),
-        train=TrainConfig(steps=3000, batch_size=4, warmup_steps=200, log_every=10, val_every=500, val_samples=64),
+        # 1,000 steps of 4 (two epochs) fill the 15-minute budget in bf16; lr 6e-4 reached VPQ 23.5/9.6 (near/far)
+        # in that budget where the paper's 2e-4 (tuned for 20 epochs) reached 14.4/4.2. bf16 autocast: 1.3x the
+        # samples/s of fp32 on this CPU (AMX) and no worse after 1,000 steps (IoU 38.6/35.1 vs fp32's 30.1/28.6).
+        train=TrainConfig(
+            steps=1000, batch_size=4, lr=6e-4, warmup_steps=100, val_every=250, val_samples=64, amp="bf16"
+        ),
     ),
     # The paper's sizes (200 x 200 at 0.5 m, 256 channels, 500 queries, 6 + 4 x 4 layers), for a GPU.
     "paper": RunConfig(

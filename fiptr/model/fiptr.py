@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from fiptr.config import ModelConfig
@@ -22,15 +23,30 @@ class FipTR(nn.Module):
     pred_flow [B, T_out, 2, H, W] (backward flow of t = 1..T_out, cells) and, for the camera track,
     depth_logits [B, T_in, N, D, h', w']."""
 
-    def __init__(self, *, encoder: nn.Module, predictor: FlowAwareBEVPredictor, decoder: InstanceMasksDecoder) -> None:
+    def __init__(
+        self,
+        *,
+        encoder: nn.Module,
+        predictor: FlowAwareBEVPredictor,
+        decoder: InstanceMasksDecoder,
+        bev_stride: int = 1,
+    ) -> None:
         super().__init__()
         self.encoder, self.predictor, self.decoder = encoder, predictor, decoder
+        self.bev_stride = bev_stride
 
     def forward(self, batch: dict[str, Any]) -> dict[str, Any]:
         encoded = self.encoder(batch)
-        predicted = self.predictor(encoded["bev"])  # features (B, T, C, H, W), flow (B, T_out, 2, H, W)
+        bev, s = encoded["bev"], self.bev_stride  # (B, C, H, W) on the label grid
+        predicted = self.predictor(F.avg_pool2d(bev, s) if s > 1 else bev)  # (B, T, C, H/s, W/s), flow
         out = self.decoder(predicted["features"])
         out["pred_flow"] = predicted["flow"]
+        if s > 1:  # back to the label grid: mask logits bilinearly, the flow also from coarse cells to label cells
+            B, Q, T, h, w = out["pred_masks"].shape
+            up = F.interpolate(out["pred_masks"].flatten(1, 2), scale_factor=s, mode="bilinear", align_corners=False)
+            out["pred_masks"] = up.view(B, Q, T, h * s, w * s)
+            flow = F.interpolate(out["pred_flow"].flatten(1, 2), scale_factor=s, mode="bilinear", align_corners=False)
+            out["pred_flow"] = s * flow.view(B, -1, 2, h * s, w * s)
         if "depth_logits" in encoded:
             out["depth_logits"] = encoded["depth_logits"]
         return out
@@ -40,18 +56,22 @@ def build_model(cfg: ModelConfig, data: DatasetConfig) -> FipTR:
     grid = BEVGrid.from_config(data.grid)
     T_in, T_out = data.labels.past_frames, data.labels.future_frames
     image_hw = (data.camera.height_px, data.camera.width_px)
-    p, d = cfg.predictor, cfg.decoder
+    p, d, s = cfg.predictor, cfg.decoder, cfg.bev_stride
+    if grid.H % s or grid.W % s:
+        raise ValueError(f"bev_stride {s} must divide the {grid.H} x {grid.W} grid")
     return FipTR(
         encoder=build_encoder(cfg, grid, image_hw, T_in),
         predictor=FlowAwareBEVPredictor(
-            embed_dim=cfg.embed_dim, bev_hw=(grid.H, grid.W), future_frames=T_out, layers=p.layers, heads=p.heads,
-            points=p.points, ffn_dim=p.ffn_dim, use_flow=p.use_flow, share_flow_cnn=p.share_flow_cnn, dropout=p.dropout,
+            embed_dim=cfg.embed_dim, bev_hw=(grid.H // s, grid.W // s), future_frames=T_out, layers=p.layers,
+            heads=p.heads, points=p.points, ffn_dim=p.ffn_dim, use_flow=p.use_flow, share_flow_cnn=p.share_flow_cnn,
+            dropout=p.dropout,
         ),
         decoder=InstanceMasksDecoder(
             embed_dim=cfg.embed_dim, num_queries=d.queries, num_classes=len(CLASSES), frames=T_out + 1,
             layers=d.layers, heads=d.heads, points=d.points, ffn_dim=d.ffn_dim, dropout=d.dropout,
             share_mask_heads=d.share_mask_heads,
         ),
+        bev_stride=s,
     )  # fmt: skip
 
 

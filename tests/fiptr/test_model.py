@@ -94,6 +94,17 @@ def test_overfitting_one_batch_lowers_the_loss_by_a_large_margin(dataset):
     assert total.item() < 0.5 * first, (first, total.item())
 
 
+def test_bev_stride_predicts_on_a_coarser_grid_and_returns_label_grid_outputs(dataset):
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(model_cfg("oracle-bev"), bev_stride=2)
+    model = build_model(cfg, dataset.config)
+    assert model.predictor.future_queries.shape[0] == 40 * 40
+    out = model(batch_of(dataset))
+    assert out["pred_masks"].shape[-2:] == (80, 80) and out["pred_flow"].shape[-2:] == (80, 80)
+    with pytest.raises(ValueError, match="must divide"):
+        build_model(dataclasses.replace(cfg, bev_stride=3), dataset.config)
+
+
 def test_shared_mask_heads_are_one_module():
     kwargs = dict(embed_dim=16, num_queries=4, num_classes=3, frames=5, layers=2, heads=4, points=2, ffn_dim=32)
     shared = InstanceMasksDecoder(**kwargs, share_mask_heads=True)

@@ -98,3 +98,22 @@ def test_cli_train_and_eval_a_checkpoint(data, tmp_path, capsys):
     result = json.loads((out / "eval.json").read_text())
     assert set(result["per_frame"]) == {"0", "1", "2", "3", "4"} and result["samples"] > 0
     assert (out / "eval_sample0.png").exists()
+
+
+def test_a_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(data, tmp_path, monkeypatch):
+    run = run_cfg(steps=4, val_every=2)
+    real, calls = train_module.compute_losses, []
+
+    def poisoned(*args, **kwargs):  # fine for two steps, then the loss turns NaN
+        calls.append(1)
+        total, terms = real(*args, **kwargs)
+        return (total * float("nan") if len(calls) > 2 else total), terms
+
+    monkeypatch.setattr(train_module, "compute_losses", poisoned)
+    with pytest.raises(
+        FloatingPointError, match=r"loss is nan at step 2; the last good checkpoint is .*checkpoint\.pt"
+    ):
+        train(run, data, tmp_path / "run", progress=False)
+    state = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    assert state["step"] == 2
+    assert all(torch.isfinite(v).all() for v in state["model"].values() if v.is_floating_point())

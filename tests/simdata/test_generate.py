@@ -112,9 +112,10 @@ def test_static_scores_one_at_t0_and_constant_velocity_beats_it_later(generated)
 
 
 def test_demo_runs_end_to_end(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path / "demo"), "--workers", "1"]) == 0
+    assert main(["demo", "--out", str(tmp_path / "demo"), "--workers", "1", "--steps", "2"]) == 0
     out = capsys.readouterr().out
     assert "constant-velocity" in out
     result = json.loads((tmp_path / "demo" / "eval_static.json").read_text())
     assert result["per_frame"]["0"]["vpq_near"] == 1.0
     assert (tmp_path / "demo" / "sample.png").stat().st_size > 10_000
+    assert json.loads((tmp_path / "demo" / "eval_fiptr.json").read_text())["samples"] == result["samples"]

@@ -50,22 +50,42 @@ def cmd_generate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
     import dataclasses
 
     from simdata.config import apply_overrides
-    from simdata.generate import check_output_dir, generate_dataset
+    from simdata.generate import generate_dataset
+    from simdata.shards import Shard
+    from simdata.storage import DatasetError
 
     try:
         cfg = PRESETS[args.preset]
         cfg = apply_overrides(cfg, args.set)
         changes = {k: v for k, v in (("episodes", args.episodes), ("seed", args.seed)) if v is not None}
         cfg = dataclasses.replace(cfg, **changes)
-        check_output_dir(args.out)
-    except (ValueError, FileExistsError) as e:
+        shard = Shard.parse(args.shard) if args.shard else Shard()
+        manifest = generate_dataset(cfg, args.out, workers=args.workers, preset=args.preset,
+                                    progress=not args.quiet, shard=shard)  # fmt: skip
+    except (ValueError, FileExistsError, DatasetError) as e:
         fail(parser, str(e))
-    manifest = generate_dataset(cfg, args.out, workers=args.workers, preset=args.preset, progress=not args.quiet)
+    if shard.count > 1:
+        print(f"wrote shard {shard.index}/{shard.count} ({len(manifest['episodes'])} episodes) to {args.out}; "
+              f"when every shard is done: fiptr merge --out DATASET SHARD_FOLDERS...")  # fmt: skip
+        return 0
     c = manifest["counts"]
     print(
         f"wrote {c['episodes']} episodes, {c['frames']} frames, samples {c['samples']}, "
         f"{c['bytes'] / 2**20:.1f} MiB to {args.out}"
     )
+    return 0
+
+
+def cmd_merge(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from simdata.generate import merge_dataset
+    from simdata.storage import DatasetError
+
+    try:
+        manifest = merge_dataset(args.out, args.shards or [args.out])
+    except (FileExistsError, DatasetError) as e:
+        fail(parser, str(e))
+    c = manifest["counts"]
+    print(f"merged {c['episodes']} episodes, samples {c['samples']}, into {args.out}")
     return 0
 
 
@@ -92,8 +112,8 @@ def cmd_eval(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
         try:
             state = load_checkpoint(args.checkpoint)
-        except (FileNotFoundError, RuntimeError, KeyError) as e:
-            fail(parser, f"--checkpoint {args.checkpoint}: {e}")
+        except (FileNotFoundError, ValueError) as e:
+            fail(parser, f"--checkpoint: {e}")
     cameras = state is not None and state["config"]["model"]["encoder"]["input"] == "cameras"
     try:
         ds = SimBEVDataset(args.data, args.split, cameras=cameras)
@@ -103,11 +123,13 @@ def cmd_eval(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         fail(parser, f"--split {args.split}: {args.data} has no samples in this split")
     if state is not None:
         from fiptr.evaluate import evaluate_model
-        from fiptr.train import model_from_checkpoint
+        from fiptr.train import check_data_compatible, model_from_checkpoint
 
-        if state["data_config"]["grid"] != ds.manifest["config"]["grid"]:
-            fail(parser, f"--checkpoint {args.checkpoint} was trained on another BEV grid than {args.data}'s")
-        model, run = model_from_checkpoint(state, args.device)
+        try:
+            check_data_compatible(state, ds.manifest["config"], args.checkpoint, args.data)
+            model, run = model_from_checkpoint(state, args.device)
+        except ValueError as e:
+            fail(parser, f"--checkpoint: {e}")
         name = str(args.checkpoint)
         result = evaluate_model(model, ds, device=args.device, threshold=run.model.mask_threshold,
                                 amp=run.train.amp == "bf16", progress=not args.quiet)  # fmt: skip
@@ -183,7 +205,8 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         result = train(run, args.data, args.out, device=args.device, resume=args.resume, progress=not args.quiet)
     except ValueError as e:
         fail(parser, str(e))
-    print(format_scores("val", result))
+    if result:  # empty on the ranks other than 0 under torchrun
+        print(format_scores("val", result))
     return 0
 
 
@@ -199,7 +222,8 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
     subs: dict[str, ArgumentParser] = {}
 
     p = subs["generate"] = sub.add_parser("generate", help="simulate and render a dataset")
-    p.add_argument("--out", type=Path, required=True, help="new or empty folder for the dataset")
+    p.add_argument("--out", type=Path, required=True,
+                   help="new or empty folder; an unfinished generation there (same flags) is resumed")  # fmt: skip
     p.add_argument("--preset", choices=sorted(PRESETS), default="small")
     p.add_argument("--episodes", type=positive_int, help="number of episodes (default: the preset's)")
     p.add_argument("--seed", type=non_negative_int, help="base seed; episode i uses seed + i")
@@ -211,8 +235,14 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
         metavar="KEY=VALUE",
         help="override a config field, e.g. sim.traffic_density=1.5 (repeatable)",
     )
+    p.add_argument("--shard", metavar="i/N", help="only episodes i, i + N, i + 2N, ... (a job array's task i)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_generate)
+
+    p = subs["merge"] = sub.add_parser("merge", help="join the shards of fiptr generate --shard i/N into a dataset")
+    p.add_argument("--out", type=Path, required=True, help="the dataset folder (may be the shards' own folder)")
+    p.add_argument("shards", type=Path, nargs="*", help="folders the shards were written to (default: --out)")
+    p.set_defaults(func=cmd_merge)
 
     p = subs["show"] = sub.add_parser("show", help="draw one sample: cameras, BEV labels, flow")
     p.add_argument("dir", type=Path, help="dataset folder")

@@ -23,7 +23,8 @@ class EncoderConfig:
     input: str = "cameras"
     backbone_channels: tuple[int, ...] = (32, 64, 128, 256)  # ResNet-style stage widths (strides 4, 8, 16, 32)
     backbone_blocks: tuple[int, ...] = (1, 1, 2, 1)
-    neck_channels: int = 128  # image features after the neck, at stride 16
+    neck_channels: int = 128  # image features after the neck, at feature_stride
+    feature_stride: int = 16  # the map LSS lifts: 16 as the released FPN_LSS, or 8 (finer rays on small images)
     bev_channels: int = 64  # per-frame BEV features out of LSS
     depth_min_m: float = 1.0
     depth_max_m: float = 60.0
@@ -35,6 +36,8 @@ class EncoderConfig:
             raise ValueError(f"encoder.kind must be one of {', '.join(ENCODERS)}, got {self.kind!r}")
         if self.input not in INPUTS:
             raise ValueError(f"encoder.input must be one of {', '.join(INPUTS)}, got {self.input!r}")
+        if self.feature_stride not in (8, 16):
+            raise ValueError(f"encoder.feature_stride must be 8 or 16, got {self.feature_stride}")
         if len(self.backbone_channels) != len(self.backbone_blocks):
             raise ValueError("encoder.backbone_channels and encoder.backbone_blocks must have the same length")
         if not 0 < self.depth_min_m < self.depth_max_m or self.depth_bins < 2:
@@ -92,6 +95,9 @@ class LossConfig:
     dice: float = 1.0
     flow: float = 0.1
     depth: float = 1.0
+    # Not in the paper: BCE + dice of a 1x1-conv occupancy head on F0 (t = 0), a dense signal for a camera
+    # encoder trained from scratch, where the set losses reach F0 only through matched queries. 0 = no head.
+    bev_seg: float = 0.0
     aux: bool = True  # detection losses on the earlier decoder layers
 
     def __post_init__(self) -> None:

@@ -3,6 +3,10 @@ periodic validation IoU/VPQ, atomic checkpoints (plain dicts, loadable with weig
 
 A run is a pure function of (config, data, seed): the sample order is a seeded permutation per epoch indexed
 by the global step, so a resumed run continues the same sequence.
+
+Under `torchrun` (fiptr.distributed) each of the N ranks trains on its slice of every global batch of
+N x batch_size samples with DistributedDataParallel; batch norm and the loss normalisers are synchronised, so
+the run matches one process with batch N x batch_size. Rank 0 alone validates, logs and writes checkpoints.
 """
 
 from __future__ import annotations
@@ -16,13 +20,16 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from torch import nn
+from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Sampler
 from tqdm import tqdm
 
+from fiptr import distributed
 from fiptr.config import RunConfig
 from fiptr.evaluate import evaluate_model
 from fiptr.model.fiptr import FipTR, build_model, build_targets
-from fiptr.model.losses import SetCriterion, build_criterion, weighted_sum
+from fiptr.model.losses import SetCriterion, bev_segmentation_loss, build_criterion, weighted_sum
 from simdata.config import CLASSES, DatasetConfig, from_dict, to_dict
 from simdata.dataset import SimBEVDataset, collate
 
@@ -32,18 +39,30 @@ METRICS = "metrics.jsonl"
 
 class StepSampler(Sampler[int]):
     """Virtual indices epoch * n + i for steps start_step, start_step + 1, ...; epoch e's order is randperm(n)
-    seeded by (seed, e). EpochIndexed turns them back into (sample, epoch) for the augmentation draws."""
+    seeded by (seed, e). EpochIndexed turns them back into (sample, epoch) for the augmentation draws.
 
-    def __init__(self, n: int, *, batch_size: int, seed: int, start_step: int = 0) -> None:
-        self.n, self.batch_size, self.seed, self.start = n, batch_size, seed, start_step * batch_size
+    With world_size ranks, step s's global batch is positions [s G, (s + 1) G) of that sequence (G = world_size
+    batch_size) and rank r takes the r-th run of batch_size of them: DistributedSampler's job, but resumable
+    at any step and independent of the number of ranks.
+    """
+
+    def __init__(
+        self, n: int, *, batch_size: int, seed: int, start_step: int = 0, rank: int = 0, world_size: int = 1
+    ) -> None:
+        if not 0 <= rank < world_size:
+            raise ValueError(f"rank {rank} out of range for world size {world_size}")
+        self.n, self.batch_size, self.seed = n, batch_size, seed
+        self.rank, self.world_size = rank, world_size
+        self.start = start_step * batch_size * world_size
 
     def __iter__(self) -> Iterator[int]:
         position = self.start
         while True:
             epoch, offset = divmod(position, self.n)
             order = torch.randperm(self.n, generator=torch.Generator().manual_seed(self.seed * 100003 + epoch))
-            for i in order[offset:].tolist():
-                yield epoch * self.n + i
+            for k, i in enumerate(order[offset:].tolist(), start=position):
+                if (k // self.batch_size) % self.world_size == self.rank:
+                    yield epoch * self.n + i
             position = (epoch + 1) * self.n
 
 
@@ -75,21 +94,33 @@ def to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
 
 
 def compute_losses(
-    model: FipTR, criterion: SetCriterion, batch: dict[str, Any], ds: SimBEVDataset, run: RunConfig, amp: bool
+    model: nn.Module,
+    criterion: SetCriterion,
+    batch: dict[str, Any],
+    ds: SimBEVDataset,
+    run: RunConfig,
+    amp: bool,
+    ctx: distributed.Context | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """The weighted total and the unweighted terms of one batch; `model` may be wrapped in DDP."""
     device = next(model.parameters()).device
+    count_mean = ctx.count_mean if ctx is not None and ctx.distributed else None
     with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
         outputs = model(batch)
     outputs = {k: _to_float(v) for k, v in outputs.items()}  # losses in fp32 whatever the autocast did
     targets = build_targets(batch, ds.grid)
-    losses = criterion(outputs, targets, flow=batch["flow"][:, 1:], flow_mask=batch["flow_mask"][:, 1:])
+    losses = criterion(
+        outputs, targets, flow=batch["flow"][:, 1:], flow_mask=batch["flow_mask"][:, 1:], count_mean=count_mean
+    )
     if run.model.encoder.depth_supervision and "depth_logits" in outputs:
         from fiptr.model.encoder import depth_loss
 
         enc = run.model.encoder
-        losses["loss_depth"] = depth_loss(
-            outputs["depth_logits"], batch["depth"], depth_min_m=enc.depth_min_m, depth_max_m=enc.depth_max_m
-        )
+        losses["loss_depth"] = depth_loss(outputs["depth_logits"], batch["depth"], depth_min_m=enc.depth_min_m,
+                                          depth_max_m=enc.depth_max_m, count_mean=count_mean)  # fmt: skip
+    if "bev_seg_logits" in outputs:
+        losses["loss_bev_seg"] = bev_segmentation_loss(outputs["bev_seg_logits"], batch["instance"][:, 0] > 0,
+                                                       count_mean)  # fmt: skip
     return weighted_sum(losses, run.model.loss), losses
 
 
@@ -102,29 +133,68 @@ def _to_float(v: Any) -> Any:
 
 
 def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
+    """torch.save under a temporary name, then rename: a kill or full disk never leaves half a checkpoint
+    under the real name, and the previous checkpoint stays until the new one is whole."""
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    try:
+        torch.save(state, tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def load_checkpoint(path: Path, device: torch.device | str = "cpu") -> dict[str, Any]:
-    """A checkpoint written by `fiptr train` (plain dict; weights_only=True)."""
+    """A checkpoint written by `fiptr train` (plain dict; weights_only=True); ValueError naming the file if
+    it is not one."""
     if not Path(path).is_file():
         raise FileNotFoundError(f"{path}: no checkpoint")
-    return torch.load(path, map_location=device, weights_only=True)
+    try:
+        state = torch.load(path, map_location=device, weights_only=True)
+    except Exception as e:  # torch raises RuntimeError, UnpicklingError, EOFError, ... for a damaged file
+        raise ValueError(f"{path}: not a readable fiptr checkpoint ({type(e).__name__}: {e})") from e
+    missing = [k for k in ("model", "config", "data_config", "step") if not isinstance(state, dict) or k not in state]
+    if missing:
+        raise ValueError(f"{path}: not a fiptr checkpoint (no {missing[0]!r} entry)")
+    return state
+
+
+def check_data_compatible(state: dict[str, Any], data_config: dict[str, Any], path: Path, data_dir: Path) -> None:
+    """A checkpoint runs only on data of its grid, window and (camera track) cameras; name what differs."""
+    cameras = state["config"]["model"]["encoder"]["input"] == "cameras"
+    fields = [("grid",), ("labels", "past_frames"), ("labels", "future_frames")] + ([("camera",)] if cameras else [])
+    for keys in fields:
+        theirs: Any = state["data_config"]
+        ours: Any = data_config
+        for k in keys:
+            theirs, ours = theirs.get(k), ours.get(k)
+        if theirs != ours:
+            raise ValueError(f"{path} was trained on data with another {'.'.join(keys)} than {data_dir} "
+                             f"({theirs!r} there, {ours!r} here)")  # fmt: skip
 
 
 def train(run: RunConfig, data_dir: Path, out_dir: Path, *, device: str = "cpu", resume: bool = False,
           progress: bool = True) -> dict[str, Any]:  # fmt: skip
-    """Train FipTR on `data_dir`'s train split into `out_dir`; return the last validation metrics."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    """Train FipTR on `data_dir`'s train split into `out_dir`; return the last validation metrics.
+
+    Launched by torchrun, every rank calls this; see the module docstring.
+    """
+    ctx = distributed.init(device)
+    try:
+        return _train(run, Path(data_dir), Path(out_dir), ctx, resume=resume, progress=progress and ctx.is_main)
+    finally:
+        distributed.shutdown(ctx)
+
+
+def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Context, *, resume: bool,
+           progress: bool) -> dict[str, Any]:  # fmt: skip
+    if ctx.is_main:
+        out_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(run.train.seed)  # the only global generator in use: data draws have their own seeds
     cameras = run.model.encoder.input == "cameras"
     ds = SimBEVDataset(data_dir, "train", cameras=cameras, augment=cameras, seed=run.train.seed)
-    val = SimBEVDataset(data_dir, "val", cameras=cameras, verify=True)
+    val = SimBEVDataset(data_dir, "val", cameras=cameras, verify=ctx.is_main)
     data_cfg: DatasetConfig = ds.config
-    dev = torch.device(device)
+    dev = ctx.device
     model = build_model(run.model, data_cfg).to(dev)
     criterion = build_criterion(run.model.matcher, run.model.loss, num_classes=len(CLASSES)).to(dev)
     optimizer = torch.optim.AdamW(model.parameters(), lr=run.train.lr, weight_decay=run.train.weight_decay)
@@ -133,30 +203,37 @@ def train(run: RunConfig, data_dir: Path, out_dir: Path, *, device: str = "cpu",
     ckpt_path = out_dir / CHECKPOINT
     if resume and ckpt_path.exists():
         state = load_checkpoint(ckpt_path, dev)
-        if state["config"] != to_dict(run):
-            raise ValueError(f"--resume: {ckpt_path} was trained with another config; use a new --out")
+        check_resumable(state, run, ctx.world_size, ckpt_path)
+        check_data_compatible(state, to_dict(data_cfg), ckpt_path, data_dir)
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         step = int(state["step"])
         torch.set_rng_state(state["rng"]["torch"])
+        if ctx.is_main:
+            truncate_metrics(out_dir / METRICS, step)
+    trained: nn.Module = model
+    if ctx.distributed:
+        trained = DistributedDataParallel(distributed.sync_batchnorm(model, dev), device_ids=None)
     amp = run.train.amp == "bf16"
+    sampler = StepSampler(len(ds), batch_size=run.train.batch_size, seed=run.train.seed, start_step=step,
+                          rank=ctx.rank, world_size=ctx.world_size)  # fmt: skip
     loader = DataLoader(
         EpochIndexed(ds), batch_size=run.train.batch_size, collate_fn=collate, num_workers=run.train.workers,
-        sampler=StepSampler(len(ds), batch_size=run.train.batch_size, seed=run.train.seed, start_step=step),
-        persistent_workers=run.train.workers > 0,
+        sampler=sampler, persistent_workers=run.train.workers > 0,
         generator=torch.Generator().manual_seed(run.train.seed),  # its own: iter() would draw from the global RNG
     )  # fmt: skip
-    log = open(out_dir / METRICS, "a")
+    log = open(out_dir / METRICS, "a") if ctx.is_main else None
     bar = tqdm(total=run.train.steps, initial=step, desc="train", unit="step", disable=not progress, dynamic_ncols=True)
-    model.train()
+    trained.train()
     start, seen = time.perf_counter(), 0
     last_val: dict[str, Any] = {}
     batches = iter(loader)
     while step < run.train.steps:
         batch = to_device(next(batches), dev)
-        total, terms = compute_losses(model, criterion, batch, ds, run, amp)
-        if not torch.isfinite(total):
+        total, terms = compute_losses(trained, criterion, batch, ds, run, amp, ctx)
+        # every rank takes the same decision: a NaN on one rank would otherwise hang the others in all_reduce
+        if not torch.isfinite(ctx.mean(total)):
             raise FloatingPointError(
                 f"loss is {total.item()} at step {step}; the last good checkpoint is {ckpt_path}"
                 + "".join(f"; {k}={v.item():.4g}" for k, v in terms.items())
@@ -167,10 +244,14 @@ def train(run: RunConfig, data_dir: Path, out_dir: Path, *, device: str = "cpu",
         optimizer.step()
         scheduler.step()
         step += 1
-        seen += len(batch["instance"])
+        seen += len(batch["instance"]) * ctx.world_size
+        logging = step % run.train.log_every == 0 or step == run.train.steps
+        if logging:  # the global batch's loss: the mean of the ranks' (each normalised by the global counts)
+            total = ctx.mean(total)
+            terms = {k: ctx.mean(v) for k, v in terms.items()}
         bar.update()
         bar.set_postfix(loss=f"{total.item():.3f}")
-        if step % run.train.log_every == 0 or step == run.train.steps:
+        if logging and log is not None:
             elapsed = time.perf_counter() - start
             record = {"step": step, "loss": total.item(), **{k: v.item() for k, v in terms.items()},
                       "grad_norm": float(grad_norm), "lr": scheduler.get_last_lr()[0],
@@ -178,19 +259,73 @@ def train(run: RunConfig, data_dir: Path, out_dir: Path, *, device: str = "cpu",
             log.write(json.dumps(record) + "\n")
             log.flush()
         if step % run.train.val_every == 0 or step == run.train.steps:
-            limit = None if step == run.train.steps else run.train.val_samples
-            last_val = evaluate_model(model, val, device=dev, threshold=run.model.mask_threshold,
-                                      limit=limit, amp=amp, progress=False)  # fmt: skip
-            model.train()
-            log.write(json.dumps({"step": step, "split": "val", **_scores(last_val)}) + "\n")
-            log.flush()
-            state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                     "scheduler": scheduler.state_dict(), "step": step, "config": to_dict(run),
-                     "data_config": to_dict(data_cfg), "rng": {"torch": torch.get_rng_state()}}  # fmt: skip
-            save_checkpoint(ckpt_path, state)
+            if ctx.is_main and log is not None:
+                last_val = validate_and_save(model, val, run, step, optimizer, scheduler, data_cfg, ctx, ckpt_path,
+                                             log, amp)  # fmt: skip
+                trained.train()
+            ctx.barrier()  # the other ranks wait for rank 0's validation and checkpoint
     bar.close()
-    log.close()
+    if log is not None:
+        log.close()
     return last_val
+
+
+def validate_and_save(model: FipTR, val: SimBEVDataset, run: RunConfig, step: int, optimizer: torch.optim.Optimizer,
+                      scheduler: torch.optim.lr_scheduler.LRScheduler, data_cfg: DatasetConfig,
+                      ctx: distributed.Context, ckpt_path: Path, log: Any, amp: bool) -> dict[str, Any]:  # fmt: skip
+    """Validation IoU/VPQ (all of val at the last step) into metrics.jsonl, then the checkpoint (rank 0)."""
+    limit = None if step == run.train.steps else run.train.val_samples
+    result = evaluate_model(model, val, device=ctx.device, threshold=run.model.mask_threshold, limit=limit, amp=amp,
+                            progress=False)  # fmt: skip
+    log.write(json.dumps({"step": step, "split": "val", **_scores(result)}) + "\n")
+    log.flush()
+    state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+             "step": step, "config": to_dict(run), "data_config": to_dict(data_cfg), "world_size": ctx.world_size,
+             "rng": {"torch": torch.get_rng_state()}}  # fmt: skip
+    save_checkpoint(ckpt_path, state)
+    return result
+
+
+def truncate_metrics(path: Path, step: int) -> None:
+    """Drop the records after `step` (those of a killed run past its last checkpoint), so that a resumed run
+    logs every step once; rewritten under a temporary name, then renamed."""
+    if not path.exists():
+        return
+    kept = [line for line in path.read_text().splitlines(keepends=True) if _record_step(line) <= step]
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text("".join(kept))
+    os.replace(tmp, path)
+
+
+def _record_step(line: str) -> float:
+    try:
+        return float(json.loads(line)["step"])
+    except (ValueError, KeyError, TypeError):
+        return math.inf  # a line cut short by the kill
+
+
+def check_resumable(state: dict[str, Any], run: RunConfig, world_size: int, path: Path) -> None:
+    """--resume continues only the run that wrote the checkpoint: same config, same number of ranks."""
+    if state.get("config") != to_dict(run):
+        theirs, ours = _flatten(state.get("config") or {}), _flatten(to_dict(run))
+        diff = sorted(k for k in theirs.keys() | ours.keys() if theirs.get(k) != ours.get(k))
+        shown = ", ".join(f"{k}: {theirs.get(k)!r} there, {ours.get(k)!r} here" for k in diff[:3])
+        raise ValueError(f"--resume: {path} was trained with another config ({shown}); use a new --out")
+    if int(state.get("world_size", 1)) != world_size:
+        raise ValueError(
+            f"--resume: {path} was written by a run on {state.get('world_size', 1)} ranks, this one has "
+            f"{world_size}; the global batch would change (resume with the same --nproc_per_node)"
+        )
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
 
 
 def _scores(result: dict[str, Any]) -> dict[str, Any]:
@@ -198,7 +333,11 @@ def _scores(result: dict[str, Any]) -> dict[str, Any]:
 
 
 def model_from_checkpoint(state: dict[str, Any], device: torch.device | str = "cpu") -> tuple[FipTR, RunConfig]:
+    """The model of a checkpoint (eval mode) and its run config; ValueError if the weights do not fit the config."""
     run = from_dict(RunConfig, state["config"])
     model = build_model(run.model, from_dict(DatasetConfig, state["data_config"]))
-    model.load_state_dict(state["model"])
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as e:
+        raise ValueError(f"the checkpoint's weights do not fit its config ({str(e).splitlines()[0]})") from e
     return model.to(device).eval(), run

@@ -1,9 +1,11 @@
 """Dataset generation: plan the episodes, simulate and render each into a shard (in worker processes),
-and write the manifest last, so a folder with a manifest always holds a whole dataset.
+and write the manifest last, so a folder with a manifest always holds a whole dataset. Resume, job-array
+shards and their merge: simdata.shards.
 """
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 import platform
 import time
@@ -18,6 +20,15 @@ from tqdm import tqdm
 from simdata.cameras import build_rig
 from simdata.config import SCENARIOS, CameraConfig, DatasetConfig, to_dict
 from simdata.scene import EpisodeTrace
+from simdata.shards import (
+    Shard,
+    finished_record,
+    merge_shards,
+    prepare_folder,
+    remove_bookkeeping,
+    write_record,
+    write_shard_manifest,
+)
 from simdata.storage import FORMAT_NAME, FORMAT_VERSION, MANIFEST, write_json_atomic, write_npz_atomic
 
 EPISODE_DIR = "episodes"
@@ -159,16 +170,6 @@ def _write_episode(job: tuple[DatasetConfig, EpisodeSpec, str]) -> tuple[dict[st
     }, timing
 
 
-def check_output_dir(out: Path) -> None:
-    """Refuse a folder that holds anything (another dataset above all): nothing already there is touched."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise FileExistsError(f"--out {out}: exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()):
-        what = "holds a dataset (manifest.json)" if (out / MANIFEST).exists() else "is not empty"
-        raise FileExistsError(f"--out {out}: {what}; choose a new folder or remove it first")
-
-
 def package_versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
     for pkg in ("fiptr", "highway-env", "gymnasium", "numpy", "opencv-python-headless"):
@@ -179,41 +180,75 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-def generate_dataset(
-    cfg: DatasetConfig, out: Path, *, workers: int = 1, preset: str | None = None, progress: bool = True
-) -> dict[str, Any]:
-    """Generate every episode of `cfg` into `out` (which must be empty or absent); return the manifest."""
-    out = Path(out)
-    check_output_dir(out)
-    (out / EPISODE_DIR).mkdir(parents=True, exist_ok=True)
-    specs = plan_episodes(cfg)
-    jobs = [(cfg, s, str(out)) for s in specs]
+def generate_dataset(cfg: DatasetConfig, out: Path, *, workers: int = 1, preset: str | None = None,
+                     progress: bool = True, shard: Shard | None = None) -> dict[str, Any]:  # fmt: skip
+    """Generate the episodes of `cfg` (those of `shard`) into `out`; return the manifest (a shard manifest
+    for one of several shards).
+
+    `out` must be new, empty, or an unfinished generation of the same config: then the episodes already on
+    disk whose checksums match their records are kept and only the rest are made (simdata.shards).
+    """
+    out, shard = Path(out), shard or Shard()
+    resumed = prepare_folder(out, cfg, preset)
+    specs = [s for s in plan_episodes(cfg) if shard.holds(s.index)]
     records: list[dict[str, Any]] = []
+    todo = []
+    for spec in specs:
+        rec = finished_record(out, spec.file) if resumed else None
+        if rec is None:
+            todo.append((cfg, spec, str(out)))
+        else:
+            records.append(rec)
+    if resumed and progress:
+        print(f"resuming {out}: {len(records)} of {len(specs)} episodes already done and verified")
     start = time.perf_counter()
-    bar = tqdm(total=len(jobs), unit="ep", desc="generate", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(total=len(specs), initial=len(records), unit="ep", desc="generate", disable=not progress,
+               dynamic_ncols=True)  # fmt: skip
     frames = 0
 
     def collect(result: tuple[dict[str, Any], dict[str, float]]) -> None:
         nonlocal frames
         rec, _ = result
+        write_record(out, rec)  # after the shard: a record always names a whole file
         records.append(rec)
         frames += rec["frames"]
         bar.set_postfix(frames=frames, fps=f"{frames / (time.perf_counter() - start):.1f}")
         bar.update()
 
-    if workers <= 1:
-        for job in jobs:
+    if workers <= 1 or len(todo) <= 1:
+        for job in todo:
             collect(_write_episode(job))
     else:
         # spawn, not fork: a fresh interpreter per worker shares no torch/OpenMP state with the parent.
-        with mp.get_context("spawn").Pool(workers) as pool:
-            for rec in pool.imap_unordered(_write_episode, jobs):
-                collect(rec)
+        with mp.get_context("spawn").Pool(min(workers, len(todo))) as pool:
+            for result in pool.imap_unordered(_write_episode, todo):
+                collect(result)
     bar.close()
     records.sort(key=lambda r: r["index"])
+    if shard.count > 1:
+        path = write_shard_manifest(out, shard, cfg, preset, records)
+        return json.loads(path.read_text())
+    return finish_dataset(out, cfg, records, preset=preset)
+
+
+def finish_dataset(
+    out: Path, cfg: DatasetConfig, records: list[dict[str, Any]], *, preset: str | None
+) -> dict[str, Any]:
+    """Write manifest.json (last: it marks the folder as a whole dataset), then drop the bookkeeping."""
     manifest = make_manifest(cfg, records, preset=preset)
-    write_json_atomic(out / MANIFEST, manifest)
+    write_json_atomic(Path(out) / MANIFEST, manifest)
+    remove_bookkeeping(out, records)
     return manifest
+
+
+def merge_dataset(out: Path, sources: list[Path]) -> dict[str, Any]:
+    """`fiptr merge`: the shard manifests of `sources` (folders of `fiptr generate --shard i/N`) joined into
+    the dataset `out` (which may be one of them); returns its manifest."""
+    out = Path(out)
+    if (out / MANIFEST).exists():
+        raise FileExistsError(f"--out {out}: holds a dataset (manifest.json) already")
+    cfg, preset, records = merge_shards(out, sources)
+    return finish_dataset(out, cfg, records, preset=preset)
 
 
 def make_manifest(cfg: DatasetConfig, records: list[dict[str, Any]], *, preset: str | None) -> dict[str, Any]:

@@ -20,8 +20,8 @@ from simdata.geometry import BEVGrid
 
 class FipTR(nn.Module):
     """forward(batch) -> the decoder's outputs (see InstanceMasksDecoder) plus
-    pred_flow [B, T_out, 2, H, W] (backward flow of t = 1..T_out, cells) and, for the camera track,
-    depth_logits [B, T_in, N, D, h', w']."""
+    pred_flow [B, T_out, 2, H, W] (backward flow of t = 1..T_out, cells), for the camera track
+    depth_logits [B, T_in, N, D, h', w'], and with a bev_seg head bev_seg_logits [B, H, W] (t = 0 occupancy)."""
 
     def __init__(
         self,
@@ -30,10 +30,13 @@ class FipTR(nn.Module):
         predictor: FlowAwareBEVPredictor,
         decoder: InstanceMasksDecoder,
         bev_stride: int = 1,
+        bev_seg_channels: int = 0,
     ) -> None:
         super().__init__()
         self.encoder, self.predictor, self.decoder = encoder, predictor, decoder
         self.bev_stride = bev_stride
+        # F0's channels when LossConfig.bev_seg > 0, else no head
+        self.bev_seg_head = nn.Conv2d(bev_seg_channels, 1, 1) if bev_seg_channels else None
 
     def forward(self, batch: dict[str, Any]) -> dict[str, Any]:
         encoded = self.encoder(batch)
@@ -49,6 +52,8 @@ class FipTR(nn.Module):
             out["pred_flow"] = s * flow.view(B, -1, 2, h * s, w * s)
         if "depth_logits" in encoded:
             out["depth_logits"] = encoded["depth_logits"]
+        if self.bev_seg_head is not None:
+            out["bev_seg_logits"] = self.bev_seg_head(bev)[:, 0]  # (B, H, W)
         return out
 
 
@@ -72,6 +77,7 @@ def build_model(cfg: ModelConfig, data: DatasetConfig) -> FipTR:
             share_mask_heads=d.share_mask_heads,
         ),
         bev_stride=s,
+        bev_seg_channels=cfg.embed_dim if cfg.loss.bev_seg > 0 else 0,
     )  # fmt: skip
 
 

@@ -5,8 +5,10 @@ own detection-only matching, then returns one term per loss (DETR's habit). `wei
 `LossConfig` weights; nothing else does, so logs and ablations see the raw terms.
 
 Normalisation (the released code's): classification, box, mask and dice terms are divided by the number of
-matched instances (or the caller's `num_instances`, e.g. a count averaged over ranks), clamped to >= 1. The
-mask and dice terms are summed over the T frames, as the released code sums its per-frame terms.
+matched instances, clamped to >= 1; the flow term by its foreground and background cell counts. Under
+torch.distributed every count is replaced by its mean over ranks (`count_mean`), so that with gradients averaged
+over ranks the update does not depend on how the batch is split. The mask and dice terms are summed over the T
+frames, as the released code sums its per-frame terms.
 """
 
 from __future__ import annotations
@@ -23,6 +25,11 @@ from fiptr.model.box_coder import CODE_WEIGHTS
 from fiptr.model.matcher import FutureInstanceMatcher, Indices, build_matcher
 
 Matcher = Callable[[dict[str, Tensor], list[dict[str, Tensor]]], Indices]
+CountMean = Callable[[Tensor], Tensor]  # a per-rank count -> its mean over ranks
+
+
+def _identity(count: Tensor) -> Tensor:
+    return count
 
 
 def sigmoid_focal_loss(logits: Tensor, targets: Tensor, *, alpha: float = 0.25, gamma: float = 2.0) -> Tensor:
@@ -144,13 +151,14 @@ class SetCriterion(nn.Module):
         return {"loss_mask": loss_mask, "loss_dice": loss_dice}
 
     @staticmethod
-    def loss_flow(pred_flow: Tensor, flow: Tensor, flow_mask: Tensor) -> Tensor:
+    def loss_flow(pred_flow: Tensor, flow: Tensor, flow_mask: Tensor, count_mean: CountMean | None = None) -> Tensor:
         """Smooth L1 (beta 1) on the backward flow, foreground and background averaged apart, summed over steps.
 
         Args:
             pred_flow: (B, T_out, 2, H, W) predicted backward flow in cells.
             flow: (B, T_out, 2, H, W) target flow; only read on foreground cells (background target is 0).
             flow_mask: (B, T_out, H, W) bool, True on foreground (instance) cells.
+            count_mean: maps the local cell counts to their mean over ranks (identity when None).
         Returns:
             scalar sum over steps of (fg mean + bg mean); a step with no fg (or no bg) adds 0 for that part.
         """
@@ -160,9 +168,11 @@ class SetCriterion(nn.Module):
         per_elem = F.smooth_l1_loss(pred, target, reduction="none", beta=1.0)  # (B, T_out, 2, H, W)
         dims = (0, 2, 3, 4)  # pool each step over the batch, channels and cells
         fgf = fg.float()
+        counts = torch.stack([fgf.sum(dims), (1 - fgf).sum(dims)])  # (2, T_out)
+        counts = (count_mean or _identity)(counts).clamp_min(1.0)
         # sum / count.clamp(1) is 0 for an empty part and keeps the graph, with no data-dependent branch
-        fg_mean = (per_elem * fgf).sum(dims) / fgf.sum(dims).clamp_min(1.0)  # (T_out,)
-        bg_mean = (per_elem * (1 - fgf)).sum(dims) / (1 - fgf).sum(dims).clamp_min(1.0)  # (T_out,)
+        fg_mean = (per_elem * fgf).sum(dims) / counts[0]  # (T_out,)
+        bg_mean = (per_elem * (1 - fgf)).sum(dims) / counts[1]  # (T_out,)
         return (fg_mean + bg_mean).sum()
 
     # -- the whole criterion ---------------------------------------------------------------------------------
@@ -173,7 +183,7 @@ class SetCriterion(nn.Module):
         targets: list[dict[str, Tensor]],
         flow: Tensor | None = None,
         flow_mask: Tensor | None = None,
-        num_instances: float | Tensor | None = None,
+        count_mean: CountMean | None = None,
     ) -> dict[str, Tensor]:
         """Unweighted loss terms (keys in the class docstring).
 
@@ -182,13 +192,13 @@ class SetCriterion(nn.Module):
                 "pred_flow" (B, T_out, 2, H, W) and "aux_outputs" (list of {"pred_logits", "pred_boxes"}).
             targets: B dicts with "labels" (G,), "boxes" (G, 10), "masks" (G, T, H, W); G may be 0.
             flow: (B, T_out, 2, H, W) target backward flow in cells; flow_mask: (B, T_out, H, W) its foreground.
-            num_instances: normaliser replacing the local number of matched instances (e.g. reduced over
-                ranks); clamped to >= 1 like the local count.
+            count_mean: maps a local count tensor to its mean over ranks (fiptr.distributed.Context.count_mean);
+                None in one process.
         """
         indices = self.matcher(outputs, targets)
         self.last_indices = indices
-        local = float(sum(len(src) for src, _ in indices))
-        num = max(float(num_instances) if num_instances is not None else local, 1.0)
+        local = torch.tensor(float(sum(len(src) for src, _ in indices)))
+        num = max(float((count_mean or _identity)(local)), 1.0)
 
         losses = {
             "loss_cls": self.loss_cls(outputs["pred_logits"], targets, indices, num),
@@ -199,7 +209,7 @@ class SetCriterion(nn.Module):
         if flow is not None and "pred_flow" in outputs:
             if flow_mask is None:
                 raise ValueError("a flow target needs its flow_mask (which cells are foreground)")
-            losses["loss_flow"] = self.loss_flow(outputs["pred_flow"], flow, flow_mask)
+            losses["loss_flow"] = self.loss_flow(outputs["pred_flow"], flow, flow_mask, count_mean)
         for i, aux in enumerate(outputs.get("aux_outputs", [])):
             aux_indices = self.aux_matcher(aux, targets)
             # the same normaliser as the last layer: every layer sees the same instances
@@ -223,6 +233,7 @@ _WEIGHT_FIELDS = {
     "loss_dice": "dice",
     "loss_flow": "flow",
     "loss_depth": "depth",
+    "loss_bev_seg": "bev_seg",
 }
 
 
@@ -245,6 +256,21 @@ def weighted_sum(losses: dict[str, Tensor], cfg: LossConfig) -> Tensor:
     if total is None:
         raise ValueError("weighted_sum of no loss terms")
     return total
+
+
+def bev_segmentation_loss(logits: Tensor, occupied: Tensor, count_mean: CountMean | None = None) -> Tensor:
+    """Mean BCE over cells plus mean dice over samples of the auxiliary t = 0 occupancy head (LossConfig.bev_seg).
+
+    Args:
+        logits: (B, H, W) bev_seg_logits; occupied: (B, H, W) bool, a target instance covers the cell.
+        count_mean: under torch.distributed, maps the local cell and sample counts to their means over ranks.
+    """
+    g = occupied.to(logits.dtype)
+    reduce = count_mean or _identity
+    cells, samples = reduce(torch.tensor([float(g.numel()), float(len(g))], device=logits.device))
+    bce = F.binary_cross_entropy_with_logits(logits, g, reduction="sum") / cells
+    dice = paired_dice_loss(logits[:, None], occupied[:, None])  # (B, 1)
+    return bce + dice.sum() / samples
 
 
 def build_criterion(matcher_cfg: MatcherConfig, loss_cfg: LossConfig, *, num_classes: int) -> SetCriterion:

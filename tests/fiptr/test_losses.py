@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
 from fiptr.config import LossConfig, MatcherConfig
 from fiptr.model.box_coder import CODE_WEIGHTS
-from fiptr.model.losses import SetCriterion, build_criterion, sigmoid_focal_loss, weighted_sum
+from fiptr.model.losses import (
+    SetCriterion,
+    bev_segmentation_loss,
+    build_criterion,
+    sigmoid_focal_loss,
+    weighted_sum,
+)
 from fiptr.model.matcher import FutureInstanceMatcher
 
 K, Q, T, H, W = 3, 5, 3, 6, 6
@@ -177,30 +185,48 @@ def test_empty_targets_give_finite_losses_with_zero_matched_terms(batch):
     assert outputs["pred_masks"].grad is not None and outputs["pred_masks"].grad.abs().sum() == 0
 
 
-def test_num_instances_overrides_the_normaliser(batch):
+def test_count_mean_replaces_every_normaliser(batch):
+    """Under torch.distributed the counts are averaged over ranks: halving every count doubles every term."""
     gen, targets, flow, flow_mask, outputs = batch
     outputs = dict(outputs, pred_masks=torch.randn(2, Q, T, H, W, generator=gen), pred_flow=torch.randn_like(flow))
     crit = criterion()
     local = crit(outputs, targets, flow=flow, flow_mask=flow_mask)
-    same = crit(outputs, targets, flow=flow, flow_mask=flow_mask, num_instances=5.0)  # 2 + 3 matched
-    half = crit(outputs, targets, flow=flow, flow_mask=flow_mask, num_instances=torch.tensor(2.5))
-    for key in (*DET_KEYS, *MASK_KEYS):
+    seen = []
+    same = crit(outputs, targets, flow=flow, flow_mask=flow_mask, count_mean=lambda c: seen.append(c) or c)
+    half = crit(outputs, targets, flow=flow, flow_mask=flow_mask, count_mean=lambda c: c / 2)
+    assert seen[0].item() == 5  # 2 + 3 matched instances
+    assert seen[1].shape == (2, flow.shape[1]) and seen[1][0].sum() == 2 * flow_mask.sum()  # fg cells, 2 channels
+    for key in (*DET_KEYS, *MASK_KEYS, "loss_flow"):
         assert same[key].item() == pytest.approx(local[key].item(), rel=1e-6)
         assert half[key].item() == pytest.approx(2 * local[key].item(), rel=1e-5), key
-    assert half["loss_flow"].item() == pytest.approx(local["loss_flow"].item())  # not a per-instance term
+
+
+def test_bev_segmentation_loss_by_hand():
+    occupied = torch.zeros(2, 4, 4, dtype=torch.bool)
+    occupied[0, 1:3, 1:3] = True  # sample 1 is empty
+    perfect = torch.where(occupied, BIG, -BIG)
+    assert bev_segmentation_loss(perfect, occupied).item() == pytest.approx(0.0, abs=1e-6)
+    zero = torch.zeros(2, 4, 4)
+    # BCE log 2 per cell; dice (1 - 1 / (8 + 4 + 1)) for sample 0 (p = 0.5 on 16 cells, 4 occupied: 2 p g = 4)
+    # and 1 - 1 / (8 + 1) for sample 1, averaged over the 2 samples
+    expected = math.log(2) + ((1 - 5 / 13) + (1 - 1 / 9)) / 2
+    assert bev_segmentation_loss(zero, occupied).item() == pytest.approx(expected, rel=1e-6)
+    # the normalisers (cells, samples) are what count_mean replaces under torch.distributed
+    assert bev_segmentation_loss(zero, occupied, lambda c: c / 2).item() == pytest.approx(2 * expected, rel=1e-6)
 
 
 def test_weighted_sum_applies_each_weight_once():
     losses = {
         "loss_cls": 1.0, "loss_box": 2.0, "loss_mask": 3.0, "loss_dice": 4.0, "loss_flow": 5.0,
-        "loss_depth": 6.0, "loss_cls_0": 7.0, "loss_box_0": 8.0, "loss_cls_1": 9.0,
+        "loss_depth": 6.0, "loss_cls_0": 7.0, "loss_box_0": 8.0, "loss_cls_1": 9.0, "loss_bev_seg": 10.0,
     }  # fmt: skip
     losses_t = {k: torch.tensor(v) for k, v in losses.items()}
-    cfg = LossConfig(cls=2.0, box=0.25, mask=10.0, dice=1.0, flow=0.1, depth=3.0)
-    main = 2 * 1 + 0.25 * 2 + 10 * 3 + 4 + 0.1 * 5 + 3 * 6
+    cfg = LossConfig(cls=2.0, box=0.25, mask=10.0, dice=1.0, flow=0.1, depth=3.0, bev_seg=0.5)
+    main = 2 * 1 + 0.25 * 2 + 10 * 3 + 4 + 0.1 * 5 + 3 * 6 + 0.5 * 10
     aux = 2 * 7 + 0.25 * 8 + 2 * 9
     assert weighted_sum(losses_t, cfg).item() == pytest.approx(main + aux)
-    assert weighted_sum(losses_t, LossConfig(cls=2.0, box=0.25, depth=3.0, aux=False)).item() == pytest.approx(main)
+    no_aux = LossConfig(cls=2.0, box=0.25, depth=3.0, bev_seg=0.5, aux=False)
+    assert weighted_sum(losses_t, no_aux).item() == pytest.approx(main)
     with pytest.raises(KeyError):
         weighted_sum({"loss_surprise": torch.tensor(1.0)}, cfg)
 

@@ -8,7 +8,7 @@ import torch
 from fiptr.config import PRESETS
 from fiptr.model.decoder import InstanceMasksDecoder
 from fiptr.model.fiptr import build_model, build_targets
-from fiptr.model.losses import build_criterion, weighted_sum
+from fiptr.model.losses import bev_segmentation_loss, build_criterion, weighted_sum
 from simdata.config import CLASSES
 from simdata.config import PRESETS as DATA_PRESETS
 from simdata.dataset import SimBEVDataset, collate
@@ -50,14 +50,17 @@ def losses_of(model, cfg, batch, grid):
         terms["loss_depth"] = depth_loss(
             out["depth_logits"], batch["depth"], depth_min_m=e.depth_min_m, depth_max_m=e.depth_max_m
         )
+    if "bev_seg_logits" in out:
+        terms["loss_bev_seg"] = bev_segmentation_loss(out["bev_seg_logits"], batch["instance"][:, 0] > 0)
     return out, terms, weighted_sum(terms, cfg.loss)
 
 
 @pytest.mark.parametrize("input_", ["cameras", "oracle-bev"])
 def test_forward_shapes_and_every_parameter_gets_a_gradient(dataset, input_):
     torch.manual_seed(0)
-    cfg = model_cfg(input_)
+    cfg = model_cfg(input_, bev_seg=1.0 if input_ == "cameras" else 0.0)
     model = build_model(cfg, dataset.config)
+    assert (model.bev_seg_head is not None) == (input_ == "cameras")
     batch = batch_of(dataset)
     out, terms, total = losses_of(model, cfg, batch, dataset.grid)
     B, Q, T, H, W = 2, cfg.decoder.queries, 5, 80, 80
@@ -65,6 +68,7 @@ def test_forward_shapes_and_every_parameter_gets_a_gradient(dataset, input_):
     assert out["pred_boxes"].shape == (B, Q, 10)
     assert out["pred_masks"].shape == (B, Q, T, H, W)
     assert out["pred_flow"].shape == (B, 4, 2, H, W)
+    assert ("bev_seg_logits" in out) == (input_ == "cameras") and terms.keys() >= {"loss_flow", "loss_dice"}
     assert len(out["aux_outputs"]) == cfg.decoder.layers - 1
     assert torch.isfinite(total)
     total.backward()

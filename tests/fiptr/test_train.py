@@ -45,21 +45,38 @@ def test_training_writes_metrics_and_a_weights_only_checkpoint(data, tmp_path):
     assert loaded == run
 
 
-def test_killed_and_resumed_run_equals_an_uninterrupted_one(data, tmp_path, monkeypatch):
+def losses_by_step(run_dir):
+    records = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    return [(r["step"], r["loss"], r["grad_norm"]) for r in records if "loss" in r]
+
+
+@pytest.mark.parametrize("kill_at", ["after_checkpoint", "between_checkpoints"])
+def test_killed_and_resumed_run_equals_an_uninterrupted_one(data, tmp_path, monkeypatch, kill_at):
     run = run_cfg(steps=6, val_every=3)
     torch.manual_seed(123)  # the run must not depend on the caller's RNG
     train(run, data, tmp_path / "straight", progress=False)
 
-    real_save = train_module.save_checkpoint
+    if kill_at == "after_checkpoint":
+        real_save = train_module.save_checkpoint
 
-    def save_then_die(path, state):
-        real_save(path, state)
-        raise KeyboardInterrupt  # killed right after the first checkpoint (step 3)
+        def save_then_die(path, state):
+            real_save(path, state)
+            raise KeyboardInterrupt  # killed right after the first checkpoint (step 3)
 
-    monkeypatch.setattr(train_module, "save_checkpoint", save_then_die)
+        monkeypatch.setattr(train_module, "save_checkpoint", save_then_die)
+    else:
+        real_losses, calls = train_module.compute_losses, []
+
+        def die_at_step_5(*args, **kwargs):
+            calls.append(1)
+            if len(calls) == 5:  # steps 4 is logged, 5 dies before its update: 2 steps past the checkpoint
+                raise KeyboardInterrupt
+            return real_losses(*args, **kwargs)
+
+        monkeypatch.setattr(train_module, "compute_losses", die_at_step_5)
     with pytest.raises(KeyboardInterrupt):
         train(run, data, tmp_path / "resumed", progress=False)
-    monkeypatch.setattr(train_module, "save_checkpoint", real_save)
+    monkeypatch.undo()
     assert load_checkpoint(tmp_path / "resumed" / "checkpoint.pt")["step"] == 3
     torch.manual_seed(999)
     train(run, data, tmp_path / "resumed", resume=True, progress=False)
@@ -69,6 +86,8 @@ def test_killed_and_resumed_run_equals_an_uninterrupted_one(data, tmp_path, monk
     assert a.keys() == b.keys()
     for k in a:
         assert torch.equal(a[k], b[k]), k
+    # every step logged once, with the uninterrupted run's numbers (step 4's first record was dropped)
+    assert losses_by_step(tmp_path / "resumed") == losses_by_step(tmp_path / "straight")
 
 
 def test_resume_refuses_another_config(data, tmp_path):
@@ -117,3 +136,61 @@ def test_a_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(data, tmp_p
     state = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
     assert state["step"] == 2
     assert all(torch.isfinite(v).all() for v in state["model"].values() if v.is_floating_point())
+
+
+def test_an_infinite_loss_stops_the_run_too(data, tmp_path, monkeypatch):
+    real = train_module.compute_losses
+    monkeypatch.setattr(train_module, "compute_losses", lambda *a, **k: (real(*a, **k)[0] * float("inf"), {}))
+    with pytest.raises(FloatingPointError, match="loss is inf at step 0"):
+        train(run_cfg(steps=2, val_every=2), data, tmp_path / "run", progress=False)
+
+
+def test_a_checkpoint_write_that_fails_half_way_keeps_the_old_one(tmp_path, monkeypatch):
+    path = tmp_path / "checkpoint.pt"
+    train_module.save_checkpoint(path, {"step": 1})
+    real_save = torch.save
+
+    def half_then_fail(obj, f):
+        real_save(obj, f)
+        with open(f, "r+b") as fh:
+            fh.truncate(10)
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(torch, "save", half_then_fail)
+    with pytest.raises(OSError, match="No space"):
+        train_module.save_checkpoint(path, {"step": 2})
+    assert torch.load(path, weights_only=True) == {"step": 1}
+    assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]  # no temporary left behind
+
+
+def test_damaged_or_foreign_checkpoints_are_named(data, tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    train(run_cfg(steps=2, val_every=2), data, run_dir, progress=False)
+    good = (run_dir / "checkpoint.pt").read_bytes()
+    cases = {
+        "truncated.pt": (good[: len(good) // 2], "not a readable fiptr checkpoint"),
+        "foreign.pt": (None, "not a fiptr checkpoint .no 'config' entry"),
+    }
+    torch.save({"model": {}}, tmp_path / "foreign.pt")
+    (tmp_path / "truncated.pt").write_bytes(cases["truncated.pt"][0])
+    for name, (_, message) in cases.items():
+        with pytest.raises(ValueError, match=message):
+            load_checkpoint(tmp_path / name)
+        with pytest.raises(SystemExit):
+            main(["eval", "--data", str(data), "--checkpoint", str(tmp_path / name), "--out", str(tmp_path / "e.json")])
+        err = capsys.readouterr().err
+        assert name in err and "--checkpoint" in err
+    # a checkpoint of another grid: named field, both values
+    state = load_checkpoint(run_dir / "checkpoint.pt")
+    state["data_config"]["grid"]["resolution_m"] = 0.5
+    torch.save(state, tmp_path / "grid.pt")
+    with pytest.raises(SystemExit):
+        main(
+            ["eval", "--data", str(data), "--checkpoint", str(tmp_path / "grid.pt"), "--out", str(tmp_path / "e.json")]
+        )
+    assert "another grid" in capsys.readouterr().err
+    # weights that do not fit the config
+    state = load_checkpoint(run_dir / "checkpoint.pt")
+    state["config"]["model"]["embed_dim"] = 16
+    with pytest.raises(ValueError, match="weights do not fit its config"):
+        model_from_checkpoint(state)

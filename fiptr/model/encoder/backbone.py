@@ -97,16 +97,23 @@ def feature_size(image_hw: tuple[int, int], stride: int) -> tuple[int, int]:
 
 
 class LSSNeck(nn.Module):
-    """FPN_LSS (inverse): upsample the stride-32 map to the stride-16 map's size, concatenate, two conv-BN-ReLU.
+    """FPN_LSS (inverse): upsample the coarser maps to the finest one's size, concatenate, two conv-BN-ReLU.
 
-    forward: (c16 [B, in16, h16, w16], c32 [B, in32, h32, w32]) -> [B, out_channels, h16, w16].
+    Args:
+        in_channels: channels of the maps it is given, finest first (e.g. stride 16 and 32, or 8, 16 and 32).
+        out_channels: channels out.
+
+    forward: maps [B, in_channels[i], h_i, w_i] -> [B, out_channels, h_0, w_0].
     """
 
-    def __init__(self, in16: int, in32: int, out_channels: int) -> None:
+    def __init__(self, in_channels: tuple[int, ...], out_channels: int) -> None:
         super().__init__()
-        self.fuse = nn.Sequential(conv_bn_relu(in16 + in32, out_channels), conv_bn_relu(out_channels, out_channels))
+        self.fuse = nn.Sequential(
+            conv_bn_relu(sum(in_channels), out_channels), conv_bn_relu(out_channels, out_channels)
+        )
 
-    def forward(self, c16: torch.Tensor, c32: torch.Tensor) -> torch.Tensor:
-        # Resize to c16's size rather than x2: an image side that is not a multiple of 32 makes h32 != h16 / 2.
-        up = F.interpolate(c32, size=c16.shape[-2:], mode="bilinear", align_corners=True)
-        return self.fuse(torch.cat([c16, up], dim=1))  # (B, out_channels, h16, w16)
+    def forward(self, *maps: torch.Tensor) -> torch.Tensor:
+        # Resize to the finest map's size rather than x2: a side that is not a multiple of 32 breaks h32 = h16 / 2.
+        size = maps[0].shape[-2:]
+        ups = [F.interpolate(m, size=size, mode="bilinear", align_corners=True) for m in maps[1:]]
+        return self.fuse(torch.cat([maps[0], *ups], dim=1))  # (B, out_channels, h_0, w_0)

@@ -8,12 +8,10 @@ import torch
 from torch import nn
 
 from fiptr.config import EncoderConfig
-from fiptr.model.encoder.backbone import LSSNeck, ResNetBackbone, feature_size
+from fiptr.model.encoder.backbone import STRIDES, LSSNeck, ResNetBackbone, feature_size
 from fiptr.model.encoder.lss import LSSViewTransformer
 from fiptr.model.encoder.temporal import BEVResidualEncoder, TemporalFusion, warp_to_present
 from simdata.geometry import BEVGrid
-
-FEATURE_STRIDE = 16  # LSS lifts the neck's stride-16 map, as the released FPN_LSS
 
 
 class CameraBEVEncoder(nn.Module):
@@ -32,10 +30,10 @@ class CameraBEVEncoder(nn.Module):
     ) -> None:
         super().__init__()
         self.cfg, self.past_frames = cfg, past_frames
-        self.feat_hw = feature_size(image_hw, FEATURE_STRIDE)
-        c = cfg.backbone_channels
-        self.backbone = ResNetBackbone(c, cfg.backbone_blocks)
-        self.neck = LSSNeck(c[2], c[3], cfg.neck_channels)
+        self.feat_hw = feature_size(image_hw, cfg.feature_stride)
+        self.first_level = STRIDES.index(cfg.feature_stride)  # the neck fuses this backbone level and the coarser
+        self.backbone = ResNetBackbone(cfg.backbone_channels, cfg.backbone_blocks)
+        self.neck = LSSNeck(cfg.backbone_channels[self.first_level :], cfg.neck_channels)
         self.view_transformer = LSSViewTransformer(
             in_channels=cfg.neck_channels,
             bev_channels=cfg.bev_channels,
@@ -56,18 +54,18 @@ class CameraBEVEncoder(nn.Module):
 
         Returns:
             "bev": F0 [B, embed_dim, H, W] in the present ego frame.
-            "depth_logits": [B, T_in, N, D, h/16, w/16], for depth_loss.
+            "depth_logits": [B, T_in, N, D, h/s, w/s] (s = cfg.feature_stride), for depth_loss.
         """
         images = batch["images"]
         B, T, N = images.shape[:3]
         if T != self.past_frames:
             raise ValueError(f"CameraBEVEncoder was built for {self.past_frames} past frames, got {T}")
         # Every frame and camera in one backbone pass: one big batch instead of T_in N small ones.
-        *_, c16, c32 = self.backbone(images.flatten(0, 2))  # (B T N, c_i, h/s, w/s)
-        feats = self.neck(c16, c32)  # (B T N, neck_channels, h/16, w/16)
+        levels = self.backbone(images.flatten(0, 2))  # (B T N, c_i, h/s, w/s), s = 4..32
+        feats = self.neck(*levels[self.first_level :])  # (B T N, neck_channels, h/s, w/s), s = feature_stride
         bev, depth_logits = self.view_transformer(
             feats, batch["intrinsics"].flatten(0, 1), batch["cam2ego"].flatten(0, 1)
-        )  # (B T, C_bev, H, W), (B T, N, D, h/16, w/16)
+        )  # (B T, C_bev, H, W), (B T, N, D, h/s, w/s)
         bev = bev.view(B, T, *bev.shape[1:])  # (B, T, C_bev, H, W)
         aligned = warp_to_present(bev, batch["ego_motion"][:, :T], self.grid)  # (B, T, C_bev, H, W)
         f0 = self.bev_encoder(self.fusion(aligned))  # (B, embed_dim, H, W)

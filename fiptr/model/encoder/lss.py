@@ -1,6 +1,6 @@
 """Lift-splat-shoot view transformer: image features + a depth distribution -> per-frame BEV, and its depth loss.
 
-Lift: a 1x1 conv predicts D depth logits and C features per stride-16 feature pixel; softmax over depth and the
+Lift: a 1x1 conv predicts D depth logits and C features per feature pixel (stride 16 or 8); softmax over depth and the
 outer product give C features at each of the D frustum points. Splat: each frustum point goes to ego coordinates
 (K^-1, cam2ego), falls into one BEV cell (single z bin), and one index_add over all points of all cameras and
 frames sum-pools them. Depth bins are D equal intervals of [depth_min_m, depth_max_m); a frustum point sits at its
@@ -8,6 +8,8 @@ bin's centre, and the depth loss (BEVDepth) classifies the bin of the rendered d
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import torch
 import torch.nn.functional as F
@@ -28,8 +30,8 @@ def depth_bin_centres(depth_min_m: float, depth_max_m: float, bins: int) -> torc
 def feature_pixel_centres(image_hw: tuple[int, int], feat_hw: tuple[int, int]) -> torch.Tensor:
     """[fh, fw, 2] image (u, v) of each feature pixel's centre (pixel k spans [k, k + 1), as simdata.cameras).
 
-    Feature pixel (i, j) covers image pixels [s i, s (i + 1)) with s = image size / feature size (16 when the
-    image side is a multiple of 16), so its centre is at (j + 0.5) s_w, (i + 0.5) s_h.
+    Feature pixel (i, j) covers image pixels [s i, s (i + 1)) with s = image size / feature size (the stride when the
+    image side is a multiple of it), so its centre is at (j + 0.5) s_w, (i + 0.5) s_h.
     """
     (h, w), (fh, fw) = image_hw, feat_hw
     v = (torch.arange(fh, dtype=torch.float32) + 0.5) * (h / fh)
@@ -98,7 +100,7 @@ class LSSViewTransformer(nn.Module):
         depth_min_m, depth_max_m, depth_bins: the D depth bins.
         grid: the BEV grid.
         image_hw: input image (h, w), pixels.
-        feat_hw: feature map (fh, fw) (stride 16).
+        feat_hw: feature map (fh, fw) (the feature stride).
         z_range_m: frustum points kept, ego z.
 
     forward(feats [M N, in_channels, fh, fw], intrinsics [M, N, 3, 3], cam2ego [M, N, 4, 4])
@@ -180,13 +182,19 @@ def depth_targets(
 
 
 def depth_loss(
-    depth_logits: torch.Tensor, depth_m: torch.Tensor, *, depth_min_m: float, depth_max_m: float
+    depth_logits: torch.Tensor,
+    depth_m: torch.Tensor,
+    *,
+    depth_min_m: float,
+    depth_max_m: float,
+    count_mean: Callable[[torch.Tensor], torch.Tensor] | None = None,
 ) -> torch.Tensor:
     """Mean cross-entropy of the depth distribution against the rendered depth's bin, over valid feature pixels.
 
     Args:
         depth_logits: [..., D, fh, fw] (the encoder's "depth_logits", e.g. [B, T_in, N, D, fh, fw]).
         depth_m: [..., h, w] rendered depth with the same leading dims (the batch's "depth"), 0 = sky.
+        count_mean: maps the local number of valid pixels to its mean over ranks (None: one process).
 
     Returns a scalar; 0 (still attached to the graph) when no pixel is valid.
     """
@@ -195,4 +203,5 @@ def depth_loss(
     logits = depth_logits.reshape(-1, D, fh, fw).float()
     target = target.reshape(-1, fh, fw)
     total = F.cross_entropy(logits, target, ignore_index=IGNORE, reduction="sum")
-    return total / (target != IGNORE).sum().clamp_min(1)
+    count = (target != IGNORE).sum().float()
+    return total / (count_mean(count) if count_mean else count).clamp_min(1)

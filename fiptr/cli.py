@@ -210,6 +210,33 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     return 0
 
 
+def cmd_bench(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    import torch
+
+    from benchmarks.bench import run_suite
+    from benchmarks.suites import SUITES
+    from simdata.storage import DatasetError, read_manifest
+
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        fail(parser, f"--device {args.device}: CUDA is not available on this machine")
+    if args.data is not None:
+        try:
+            read_manifest(args.data)
+        except DatasetError as e:
+            fail(parser, f"--data: {e}")
+    suite = SUITES[args.suite]
+    try:
+        records = run_suite(suite, preset=args.preset, out=args.out, data=args.data, device=args.device,
+                            seeds=args.seeds, steps=args.steps, progress=not args.quiet,
+                            commit=args.commit)  # fmt: skip
+    except (RuntimeError, ValueError, DatasetError) as e:
+        print(f"fiptr bench: {e}", file=sys.stderr)
+        return 1
+    print((args.out / "RESULTS.md").read_text())
+    print(f"{len(records)} runs; results in {args.out / 'results.json'}")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from fiptr.demo import run_demo
 
@@ -281,6 +308,20 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
     )
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_train)
+
+    from benchmarks.suites import SUITES
+
+    p = subs["bench"] = sub.add_parser("bench", help="run a benchmark suite: train, score, tables (resumable)")
+    p.add_argument("--suite", choices=sorted(SUITES), default="main")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="small")
+    p.add_argument("--out", type=Path, required=True, help="suite folder; a killed suite resumes there")
+    p.add_argument("--data", type=Path, help="dataset folder (default: OUT/data, generated if absent)")
+    p.add_argument("--seeds", type=positive_int, help="seeds per trained entry (default: the suite's)")
+    p.add_argument("--steps", type=positive_int, help="training steps per run (default: the suite's or preset's)")
+    p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
+    p.add_argument("--commit", action="store_true", help="git-commit records and reports as runs finish")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_bench)
 
     p = subs["demo"] = sub.add_parser("demo", help="the main job: generate tiny, evaluate, draw")
     p.add_argument("--out", type=Path, default=Path("runs/demo"))

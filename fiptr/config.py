@@ -96,7 +96,8 @@ class LossConfig:
     flow: float = 0.1
     depth: float = 1.0
     # Not in the paper: BCE + dice of a 1x1-conv occupancy head on F0 (t = 0), a dense signal for a camera
-    # encoder trained from scratch, where the set losses reach F0 only through matched queries. 0 = no head.
+    # encoder trained from scratch, where the set losses reach F0 only through matched queries. Camera track
+    # only (the oracle-bev input is that occupancy); 0 = no head.
     bev_seg: float = 0.0
     aux: bool = True  # detection losses on the earlier decoder layers
 
@@ -165,6 +166,9 @@ def _small_model(**encoder: object) -> ModelConfig:
         # no dropout in the 100 x 100 predictor: drawing its masks cost ~0.7 s of a 2.5 s step on this CPU
         predictor=PredictorConfig(layers=2, heads=4, points=4, ffn_dim=128, dropout=0.0),
         decoder=DecoderConfig(queries=60, layers=3, heads=4, points=4, ffn_dim=128),
+        # The camera track from scratch, measured on val at step 500 of 1,000: IoU near 0.2 with depth supervision
+        # alone, 10.1 with the auxiliary occupancy loss too (0.1 with neither after all 1,000 steps).
+        loss=LossConfig(bev_seg=1.0),
         bev_stride=2,  # predictor and decoder at 50 x 50 (2 m cells): most of a training step's cost
     )
 
@@ -189,7 +193,13 @@ PRESETS: dict[str, RunConfig] = {
     # The CPU benchmark (100 x 100 grid at 1 m): 64 channels, 60 queries (samples hold ~11 targets, at most ~35),
     # 2 FADA layers per step and 3 decoder layers, so a step of 4 samples stays near a few seconds on 2 cores.
     "small": RunConfig(
-        model=_small_model(backbone_channels=(16, 32, 64, 128), neck_channels=64, bev_channels=32, depth_bins=30),
+        model=_small_model(
+            backbone_channels=(16, 32, 64, 128),
+            neck_channels=64,
+            bev_channels=32,
+            depth_bins=30,
+            depth_supervision=True,
+        ),  # fmt: skip
         # 1,000 steps of 4 (two epochs) fill the 15-minute budget in bf16; lr 6e-4 reached VPQ 23.5/9.6 (near/far)
         # in that budget where the paper's 2e-4 (tuned for 20 epochs) reached 14.4/4.2. bf16 autocast: 1.3x the
         # samples/s of fp32 on this CPU (AMX) and no worse after 1,000 steps (IoU 38.6/35.1 vs fp32's 30.1/28.6).

@@ -214,7 +214,7 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
             truncate_metrics(out_dir / METRICS, step)
     trained: nn.Module = model
     if ctx.distributed:
-        trained = DistributedDataParallel(distributed.sync_batchnorm(model, dev), device_ids=None)
+        trained = DistributedDataParallel(distributed.sync_batchnorm(model, dev))
     amp = run.train.amp == "bf16"
     sampler = StepSampler(len(ds), batch_size=run.train.batch_size, seed=run.train.seed, start_step=step,
                           rank=ctx.rank, world_size=ctx.world_size)  # fmt: skip
@@ -245,13 +245,13 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
         scheduler.step()
         step += 1
         seen += len(batch["instance"]) * ctx.world_size
-        logging = step % run.train.log_every == 0 or step == run.train.steps
-        if logging:  # the global batch's loss: the mean of the ranks' (each normalised by the global counts)
+        log_now = step % run.train.log_every == 0 or step == run.train.steps
+        if log_now:  # the global batch's loss: the mean of the ranks' (each normalised by the global counts)
             total = ctx.mean(total)
             terms = {k: ctx.mean(v) for k, v in terms.items()}
         bar.update()
         bar.set_postfix(loss=f"{total.item():.3f}")
-        if logging and log is not None:
+        if log_now and log is not None:
             elapsed = time.perf_counter() - start
             record = {"step": step, "loss": total.item(), **{k: v.item() for k, v in terms.items()},
                       "grad_norm": float(grad_norm), "lr": scheduler.get_last_lr()[0],

@@ -77,7 +77,7 @@ def build_model(cfg: ModelConfig, data: DatasetConfig) -> FipTR:
             share_mask_heads=d.share_mask_heads,
         ),
         bev_stride=s,
-        bev_seg_channels=cfg.embed_dim if cfg.loss.bev_seg > 0 else 0,
+        bev_seg_channels=cfg.embed_dim if cfg.loss.bev_seg > 0 and cfg.encoder.input == "cameras" else 0,
     )  # fmt: skip
 
 

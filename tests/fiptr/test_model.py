@@ -58,9 +58,9 @@ def losses_of(model, cfg, batch, grid):
 @pytest.mark.parametrize("input_", ["cameras", "oracle-bev"])
 def test_forward_shapes_and_every_parameter_gets_a_gradient(dataset, input_):
     torch.manual_seed(0)
-    cfg = model_cfg(input_, bev_seg=1.0 if input_ == "cameras" else 0.0)
+    cfg = model_cfg(input_, bev_seg=1.0)
     model = build_model(cfg, dataset.config)
-    assert (model.bev_seg_head is not None) == (input_ == "cameras")
+    assert (model.bev_seg_head is not None) == (input_ == "cameras")  # oracle-bev's input is that occupancy
     batch = batch_of(dataset)
     out, terms, total = losses_of(model, cfg, batch, dataset.grid)
     B, Q, T, H, W = 2, cfg.decoder.queries, 5, 80, 80

@@ -1,0 +1,208 @@
+"""`fiptr bench --suite NAME --preset P --out DIR`: every entry of a suite trained (a child `fiptr train` per run,
+so each run's peak memory is its own) and scored on the test split, one record per run, and the reports.
+
+DIR/runs/ENTRY/seedK/ holds a run (train.log, metrics.jsonl, checkpoint.pt) and, once scored, record.json; the
+suite skips runs that have a record and resumes a run that has only a checkpoint, so a killed suite continues
+where it stopped. DIR/results.json and DIR/RESULTS.md are rewritten after every finished run. With
+`commit=True` (`--commit`) the records and reports are committed to git as they come, so a suite can span
+sessions and machines; checkpoints are not committed.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import shlex
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from benchmarks.suites import Entry, Suite
+from simdata.storage import MANIFEST, write_json_atomic
+
+METRIC_KEYS = ("iou_near", "iou_far", "vpq_near", "vpq_far")
+RECORD = "record.json"
+
+
+def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None, device: str = "cpu",
+              seeds: int | None = None, steps: int | None = None, progress: bool = True,
+              commit: bool = False) -> list[dict[str, Any]]:  # fmt: skip
+    """Run (or resume) `suite`; return every run's record in suite order."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    data = Path(data) if data is not None else ensure_dataset(out / "data", preset, progress)
+    seeds = seeds or suite.seeds
+    steps = steps or suite.steps
+    jobs = [(e, k) for e in suite.entries for k in (range(seeds) if e.trained else [None])]
+    records: list[dict[str, Any]] = []
+    bar = tqdm(jobs, desc=f"bench {suite.name}", unit="run", disable=not progress, dynamic_ncols=True)
+    for entry, seed in bar:
+        run_dir = out / "runs" / entry.name / (f"seed{seed}" if seed is not None else "")
+        path = run_dir / RECORD
+        bar.set_postfix(run=f"{entry.name}" + (f" seed {seed}" if seed is not None else ""))
+        if path.exists():
+            records.append(_load(path))
+            continue
+        run_dir.mkdir(parents=True, exist_ok=True)
+        if entry.trained:
+            assert seed is not None
+            record = train_and_score(entry, seed, preset=preset, data=data, run_dir=run_dir, device=device, steps=steps)
+        else:
+            record = score_reference(entry, data)
+        record = {"suite": suite.name, "preset": preset, "machine": machine(), **record}
+        write_json_atomic(path, record)
+        records.append(record)
+        write_reports(out, suite, records)
+        if commit:
+            git_commit(
+                out, f"bench {suite.name} ({preset}): {entry.name}" + (f" seed {seed}" if seed is not None else "")
+            )
+    write_reports(out, suite, records)
+    return records
+
+
+def ensure_dataset(root: Path, preset: str, progress: bool) -> Path:
+    """The preset's dataset in `root`: generated (or its generation resumed) unless it is there."""
+    if not (root / MANIFEST).exists():
+        from simdata.config import PRESETS
+        from simdata.generate import generate_dataset
+
+        generate_dataset(PRESETS[preset], root, workers=max(1, min(os.cpu_count() or 1, 8)), preset=preset,
+                         progress=progress)  # fmt: skip
+    return root
+
+
+def train_command(entry: Entry, seed: int, *, preset: str, data: Path, run_dir: Path, device: str,
+                  steps: int | None) -> list[str]:  # fmt: skip
+    from fiptr.config import PRESETS
+
+    cmd = ["fiptr", "train", "--data", str(data), "--out", str(run_dir), "--preset", preset, "--input", entry.track,
+           "--device", device, "--quiet", "--set", f"train.seed={seed}"]  # fmt: skip
+    if steps is None and entry.steps_scale != 1.0:
+        steps = round(PRESETS[preset].train.steps * entry.steps_scale)
+    if steps is not None:
+        cmd += ["--steps", str(steps)]
+    for kv in entry.overrides:
+        cmd += ["--set", kv]
+    return cmd
+
+
+def train_and_score(entry: Entry, seed: int, *, preset: str, data: Path, run_dir: Path, device: str,
+                    steps: int | None) -> dict[str, Any]:  # fmt: skip
+    from fiptr.train import CHECKPOINT
+
+    cmd = train_command(entry, seed, preset=preset, data=data, run_dir=run_dir, device=device, steps=steps)
+    resumed = (run_dir / CHECKPOINT).exists()
+    argv = [sys.executable, "-m", "fiptr", *cmd[1:]] + (["--resume"] if resumed else [])
+    start = time.perf_counter()
+    with open(run_dir / "train.log", "a") as log:
+        child = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
+        _, status, usage = os.wait4(child.pid, 0)  # this child's own peak memory (and its loader workers')
+    seconds = time.perf_counter() - start
+    code = os.waitstatus_to_exitcode(status)
+    if code != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed with exit code {code}; see {run_dir / 'train.log'}")
+    metrics = score_checkpoint(run_dir / CHECKPOINT, data, device)
+    return {"entry": entry.name, "kind": entry.kind, "track": entry.track, "seed": seed,
+            "overrides": list(entry.overrides), "command": shlex.join(cmd), "resumed": resumed,
+            "train_seconds": seconds, "samples_per_s": _last_samples_per_s(run_dir),
+            "peak_rss_mib": usage.ru_maxrss / 1024, "metrics": metrics, "paper": entry.paper}  # fmt: skip
+
+
+def score_checkpoint(checkpoint: Path, data: Path, device: str) -> dict[str, Any]:
+    from fiptr.evaluate import evaluate_model
+    from fiptr.train import load_checkpoint, model_from_checkpoint
+    from simdata.dataset import SimBEVDataset
+
+    model, run = model_from_checkpoint(load_checkpoint(checkpoint, device), device)
+    ds = SimBEVDataset(data, "test", cameras=run.model.encoder.input == "cameras")
+    return evaluate_model(model, ds, device=device, threshold=run.model.mask_threshold, amp=run.train.amp == "bf16",
+                          progress=False)  # fmt: skip
+
+
+def score_reference(entry: Entry, data: Path) -> dict[str, Any]:
+    from fiptr.baselines.reference import build_predictor
+    from fiptr.evaluate import evaluate
+    from simdata.dataset import SimBEVDataset
+
+    ds = SimBEVDataset(data, "test", cameras=False)
+    predict = build_predictor(entry.kind, grid=ds.grid, dt_s=ds.config.sim.keyframe_s)
+    metrics = evaluate(ds, predict, ds.grid, progress=False)
+    return {"entry": entry.name, "kind": entry.kind, "track": "true present", "seed": None, "overrides": [],
+            "command": f"fiptr eval --predictor {entry.kind}", "metrics": metrics, "paper": entry.paper}  # fmt: skip
+
+
+def summarise(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per entry (in suite order): mean and sample standard deviation over seeds of each metric, in percent."""
+    rows: dict[str, dict[str, Any]] = {}
+    for r in records:
+        row = rows.setdefault(r["entry"], {"entry": r["entry"], "track": r["track"], "paper": r.get("paper") or {},
+                                           "values": {k: [] for k in METRIC_KEYS}, "minutes": []})  # fmt: skip
+        for k in METRIC_KEYS:
+            row["values"][k].append(100 * r["metrics"][k])
+        if "train_seconds" in r:
+            row["minutes"].append(r["train_seconds"] / 60)
+    out = []
+    for row in rows.values():
+        v = row.pop("values")
+        row["runs"] = len(v["iou_near"])
+        row["mean"] = {k: statistics.fmean(x) for k, x in v.items()}
+        row["std"] = {k: statistics.stdev(x) if len(x) > 1 else 0.0 for k, x in v.items()}
+        out.append(row)
+    return out
+
+
+def write_reports(out: Path, suite: Suite, records: list[dict[str, Any]]) -> None:
+    summary = summarise(records)
+    write_json_atomic(out / "results.json", {"suite": suite.name, "title": suite.title, "summary": summary,
+                                             "records": records})  # fmt: skip
+    lines = [f"# {suite.title}", "", f"`fiptr bench --suite {suite.name}`; test split; mean ± std over seeds, "
+             "percent. The paper's columns are its nuScenes numbers, for orientation only.", "",
+             "| entry | track | runs | IoU near | IoU far | VPQ near | VPQ far | train min | paper IoU n / f | "
+             "paper VPQ n / f |", "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for row in summary:
+        m, s, p = row["mean"], row["std"], row["paper"]
+        cells = [f"{m[k]:.1f} ± {s[k]:.1f}" if row["runs"] > 1 else f"{m[k]:.1f}" for k in METRIC_KEYS]
+        minutes = f"{statistics.fmean(row['minutes']):.1f}" if row["minutes"] else "–"
+        paper_iou = f"{p['iou_near']} / {p['iou_far']}" if p else "–"
+        paper_vpq = f"{p['vpq_near']} / {p['vpq_far']}" if p else "–"
+        lines.append(f"| {row['entry']} | {row['track']} | {row['runs']} | {' | '.join(cells)} | {minutes} | "
+                     f"{paper_iou} | {paper_vpq} |")  # fmt: skip
+    if records:
+        lines += ["", f"Machine: {records[-1].get('machine', '?')}."]
+    tmp = out / f".RESULTS.md.tmp-{os.getpid()}"
+    tmp.write_text("\n".join(lines) + "\n")
+    os.replace(tmp, out / "RESULTS.md")
+
+
+def machine() -> str:
+    return f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}, Python {platform.python_version()}"
+
+
+def git_commit(out: Path, message: str) -> None:
+    """Commit the suite's records and reports (not its checkpoints or data); a no-op outside a git work tree."""
+    inside = subprocess.run(["git", "-C", str(out), "rev-parse", "--is-inside-work-tree"], capture_output=True)
+    if inside.returncode != 0:
+        return
+    found = [out / "results.json", out / "RESULTS.md", *out.glob(f"runs/**/{RECORD}")]
+    paths = [os.path.relpath(p, out) for p in found]
+    subprocess.run(["git", "-C", str(out), "add", "-f", "--", *paths], check=True)
+    subprocess.run(["git", "-C", str(out), "commit", "-q", "-m", message, "--", *paths], check=False)
+
+
+def _last_samples_per_s(run_dir: Path) -> float | None:
+    import json
+
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if '"loss"' in line]
+    return rows[-1]["samples_per_s"] if rows else None
+
+
+def _load(path: Path) -> dict[str, Any]:
+    import json
+
+    return json.loads(path.read_text())

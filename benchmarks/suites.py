@@ -1,0 +1,113 @@
+"""What each `fiptr bench --suite NAME` runs: entries (a model or reference predictor, a track, config
+overrides) and how many seeds, with the paper's nuScenes numbers beside them for orientation.
+
+An entry's overrides are `--set` strings of `fiptr train`; its name is the folder of its runs, so names never
+change once a suite has been run (a resumed suite finds its finished runs by name).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+TRACKS = ("cameras", "oracle-bev")
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One row of a table.
+
+    kind: "fiptr" (trained, then scored on the test split) or a reference predictor ("static",
+        "constant-velocity"), which needs no training and no seed.
+    track: the input of a trained entry ("cameras" or "oracle-bev").
+    overrides: `fiptr train --set` strings.
+    steps_scale: training steps as a multiple of the preset's (when the suite or the command sets none).
+    paper: the paper's nuScenes numbers for this row, {"iou_near", "iou_far", "vpq_near", "vpq_far"} (percent).
+    """
+
+    name: str
+    kind: str = "fiptr"
+    track: str = "oracle-bev"
+    overrides: tuple[str, ...] = ()
+    steps_scale: float = 1.0
+    paper: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def trained(self) -> bool:
+        return self.kind == "fiptr"
+
+
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    title: str
+    entries: tuple[Entry, ...]
+    seeds: int = 1  # seeds per trained entry
+    steps: int | None = None  # None: the preset's train.steps
+
+
+def _paper(iou_near: float, iou_far: float, vpq_near: float, vpq_far: float) -> dict[str, float]:
+    return {"iou_near": iou_near, "iou_far": iou_far, "vpq_near": vpq_near, "vpq_far": vpq_far}
+
+
+# The paper's numbers (nuScenes val): Table 1 for FipTR-T (Swin-T, BEVDet4D-style encoder), the model of its
+# ablations (Tables 2, 4, 5); our `shared-mask-heads` shares the context CNN and the instance-query MLP together,
+# where the paper's Table 4 shares them one at a time (context CNN: 48.7 / 30.6 / 41.9 / 26.0).
+FIPTR_T = _paper(59.0, 36.6, 53.3, 33.6)
+MAIN = Suite(
+    "main",
+    "Main result (paper Table 1)",
+    (
+        Entry("static", kind="static"),
+        Entry("constant-velocity", kind="constant-velocity"),
+        Entry("fiptr-oracle-bev", track="oracle-bev"),
+        # from scratch, the camera track only starts to localise vehicles after ~750 steps of `small`
+        Entry("fiptr-cameras", track="cameras", steps_scale=2.0, paper=FIPTR_T),
+    ),
+    seeds=3,
+)
+PREDICTOR = Suite(
+    "predictor",
+    "Future BEV predictor (paper Table 2)",
+    (
+        Entry(
+            "deformable-attention", overrides=("model.predictor.use_flow=false",), paper=_paper(57.8, 36.4, 52.5, 33.3)
+        ),
+        Entry("fada", overrides=("model.predictor.use_flow=true",), paper=FIPTR_T),
+    ),
+)
+SHARED = Suite(
+    "shared",
+    "Per-frame modules shared across time or not (paper Table 4)",
+    (
+        Entry(
+            "shared-mask-heads",
+            overrides=("model.decoder.share_mask_heads=true",),
+            paper=_paper(58.4, 36.2, 52.5, 32.6),
+        ),  # paper: instance query shared  # fmt: skip
+        Entry(
+            "shared-flow-cnn", overrides=("model.predictor.share_flow_cnn=true",), paper=_paper(57.1, 26.2, 51.9, 30.2)
+        ),
+        Entry("none-shared", paper=FIPTR_T),
+    ),
+)
+MATCHING = Suite(
+    "matching",
+    "Future instance matching (paper Table 5)",
+    (
+        Entry("box-only", overrides=("model.matcher.mode=none",), paper=_paper(52.6, 30.2, 48.2, 28.8)),
+        Entry("single-frame-mask", overrides=("model.matcher.mode=single",), paper=_paper(58.2, 36.3, 51.1, 31.7)),
+        Entry("multi-frame-mask", overrides=("model.matcher.mode=multi",), paper=FIPTR_T),
+    ),
+)
+ABLATIONS = (PREDICTOR, SHARED, MATCHING)
+
+
+def tiny_suite() -> Suite:
+    """Every suite's entries on both tracks, a few steps each: the end-to-end check the tests run."""
+    entries = [e for e in MAIN.entries]
+    for suite in ABLATIONS:
+        entries += [Entry(f"{suite.name}/{e.name}", track=e.track, overrides=e.overrides) for e in suite.entries]
+    return Suite("tiny", "Every suite's entries (a few steps each, tiny preset)", tuple(entries), seeds=1, steps=4)
+
+
+SUITES: dict[str, Suite] = {s.name: s for s in (MAIN, *ABLATIONS)} | {"tiny": tiny_suite()}

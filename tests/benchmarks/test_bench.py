@@ -1,0 +1,92 @@
+"""fiptr bench: the tiny suite runs every entry end to end with finite numbers, and a killed suite resumes
+without redoing finished runs."""
+
+import json
+import math
+
+import pytest
+
+import benchmarks.bench as bench_module
+from benchmarks.bench import run_suite
+from benchmarks.suites import SUITES, Entry, Suite
+from fiptr.cli import main
+from simdata.config import PRESETS as DATA_PRESETS
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    from simdata.generate import generate_dataset
+
+    root = tmp_path_factory.mktemp("bench") / "ds"
+    generate_dataset(DATA_PRESETS["tiny"], root, workers=1, progress=False, preset="tiny")
+    return root
+
+
+def test_tiny_suite_runs_every_suites_entries_with_finite_numbers(data, tmp_path):
+    suite = SUITES["tiny"]
+    names = {e.name for e in suite.entries}
+    assert {"static", "constant-velocity", "fiptr-cameras", "fiptr-oracle-bev"} <= names
+    assert all(f"{s}/{e.name}" in names for s in ("predictor", "shared", "matching") for e in SUITES[s].entries)
+    records = run_suite(suite, preset="tiny", out=tmp_path, data=data, steps=2, progress=False)
+    assert [r["entry"] for r in records] == [e.name for e in suite.entries]
+    for r in records:
+        assert all(math.isfinite(r["metrics"][k]) and 0 <= r["metrics"][k] <= 1 for k in bench_module.METRIC_KEYS)
+    trained = [r for r in records if r["kind"] == "fiptr"]
+    assert all(
+        r["train_seconds"] > 0 and r["peak_rss_mib"] > 50 and "--set train.seed=0" in r["command"] for r in trained
+    )
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert len(results["summary"]) == len(suite.entries)
+    table = (tmp_path / "RESULTS.md").read_text()
+    assert "| constant-velocity | true present | 1 |" in table and "| fiptr-cameras | cameras | 1 |" in table
+    static = next(r for r in records if r["entry"] == "static")
+    assert static["metrics"]["per_frame"]["0"]["iou_near"] == pytest.approx(1.0)  # the true present at t = 0
+
+
+def test_a_killed_suite_resumes_without_redoing_finished_runs(data, tmp_path, monkeypatch):
+    suite = Suite("mini", "two runs", (Entry("static", kind="static"), Entry("fiptr", track="oracle-bev")), seeds=2)
+    real_score, scored = bench_module.score_checkpoint, []
+
+    def killed_while_scoring_seed_1(checkpoint, *args):
+        scored.append(checkpoint.parent.name)
+        if checkpoint.parent.name == "seed1":
+            raise KeyboardInterrupt  # trained, checkpoint written, no record yet
+        return real_score(checkpoint, *args)
+
+    monkeypatch.setattr(bench_module, "score_checkpoint", killed_while_scoring_seed_1)
+    with pytest.raises(KeyboardInterrupt):
+        run_suite(suite, preset="tiny", out=tmp_path, data=data, steps=2, progress=False)
+    runs = tmp_path / "runs" / "fiptr"
+    assert (runs / "seed0" / "record.json").exists() and not (runs / "seed1" / "record.json").exists()
+    finished = {p: p.read_bytes() for p in tmp_path.glob("runs/**/record.json")}
+    monkeypatch.undo()
+    trained = []
+    real_train = bench_module.train_and_score
+    monkeypatch.setattr(bench_module, "train_and_score", lambda *a, **k: (trained.append(a[1]), real_train(*a, **k))[1])
+    records = run_suite(suite, preset="tiny", out=tmp_path, data=data, steps=2, progress=False)
+    assert trained == [1]  # static and seed 0 were not redone
+    assert all(p.read_bytes() == b for p, b in finished.items())
+    assert [(r["entry"], r["seed"]) for r in records] == [("static", None), ("fiptr", 0), ("fiptr", 1)]
+    assert records[2]["resumed"] and not records[1]["resumed"]  # seed 1 continued from its checkpoint
+    steps = [json.loads(line)["step"] for line in (runs / "seed1" / "metrics.jsonl").read_text().splitlines()]
+    assert steps.count(2) == 2  # step 2 logged once (+ its validation), not retrained
+
+
+def test_bench_flags_are_checked(tmp_path, capsys):
+    for argv, message in ((["--suite", "nope"], "invalid choice"), (["--data", str(tmp_path)], "no manifest")):
+        with pytest.raises(SystemExit) as e:
+            main(["bench", "--out", str(tmp_path / "b"), *argv])
+        assert e.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_train_command_scales_the_presets_steps_for_the_camera_track(tmp_path):
+    from fiptr.config import PRESETS
+
+    cams, oracle = (
+        next(e for e in SUITES["main"].entries if e.name == n) for n in ("fiptr-cameras", "fiptr-oracle-bev")
+    )
+    kw = {"preset": "small", "data": tmp_path, "run_dir": tmp_path / "r", "device": "cpu"}
+    cmd = bench_module.train_command(cams, 2, steps=None, **kw)
+    assert cmd[cmd.index("--steps") + 1] == str(2 * PRESETS["small"].train.steps) and "train.seed=2" in cmd
+    assert "--steps" not in bench_module.train_command(oracle, 0, steps=None, **kw)
+    assert bench_module.train_command(cams, 0, steps=3, **kw)[-1] == "3"  # a suite's or the command's steps win

@@ -4,8 +4,8 @@ so each run's peak memory is its own) and scored on the test split, one record p
 DIR/runs/ENTRY/seedK/ holds a run (train.log, metrics.jsonl, checkpoint.pt) and, once scored, record.json; the
 suite skips runs that have a record and resumes a run that has only a checkpoint, so a killed suite continues
 where it stopped. DIR/results.json and DIR/RESULTS.md are rewritten after every finished run. With
-`commit=True` (`--commit`) the records and reports are committed to git as they come, so a suite can span
-sessions and machines; checkpoints are not committed.
+`commit=True` (`--commit`) the records, training curves (metrics.jsonl) and reports are committed to git as they
+come, so a suite can span sessions and machines; checkpoints and logs are not committed.
 """
 
 from __future__ import annotations
@@ -189,7 +189,12 @@ def git_commit(out: Path, message: str) -> None:
     inside = subprocess.run(["git", "-C", str(out), "rev-parse", "--is-inside-work-tree"], capture_output=True)
     if inside.returncode != 0:
         return
-    found = [out / "results.json", out / "RESULTS.md", *out.glob(f"runs/**/{RECORD}")]
+    found = [
+        out / "results.json",
+        out / "RESULTS.md",
+        *out.glob(f"runs/**/{RECORD}"),
+        *out.glob("runs/**/metrics.jsonl"),
+    ]
     paths = [os.path.relpath(p, out) for p in found]
     subprocess.run(["git", "-C", str(out), "add", "-f", "--", *paths], check=True)
     subprocess.run(["git", "-C", str(out), "commit", "-q", "-m", message, "--", *paths], check=False)

@@ -199,8 +199,6 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         fail(parser, f"--device {args.device}: CUDA is not available on this machine")
     if (args.out / CHECKPOINT).exists() and not args.resume:
         fail(parser, f"--out {args.out}: holds a run ({CHECKPOINT}); pass --resume to continue it or choose another")
-    if run.model.encoder.kind == "bevformer":
-        fail(parser, "--encoder bevformer: not implemented yet (its own issue); use bevdet4d")
     try:
         result = train(run, args.data, args.out, device=args.device, resume=args.resume, progress=not args.quiet)
     except ValueError as e:

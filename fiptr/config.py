@@ -30,6 +30,9 @@ class EncoderConfig:
     depth_max_m: float = 60.0
     depth_bins: int = 59
     depth_supervision: bool = False  # BEVDepth's idea: supervise the depth distribution with rendered depth
+    # kind "bevformer": encoder layers per input frame, and the ego heights of each BEV query's pillar points
+    bevformer_layers: int = 2
+    pillar_heights_m: tuple[float, ...] = (0.5, 1.5, 2.5, 3.5)
 
     def __post_init__(self) -> None:
         if self.kind not in ENCODERS:

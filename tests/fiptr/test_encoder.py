@@ -208,12 +208,6 @@ def test_oracle_encoder_forward_shapes_on_tiny_preset():
     assert torch.isfinite(out["bev"]).all()
 
 
-def test_build_encoder_rejects_bevformer_until_implemented():
-    cfg = dataclasses.replace(TINY, encoder=dataclasses.replace(TINY.encoder, kind="bevformer"))
-    with pytest.raises(NotImplementedError, match="bevformer"):
-        build_encoder(cfg, TINY_GRID, TINY_HW, past_frames=3)
-
-
 def test_depth_targets_take_the_nearest_surface_and_ignore_sky_and_out_of_range():
     depth = torch.zeros(32, 32)  # 2 x 2 patches of 16 x 16 pixels
     depth[0:16, 16:32] = 9.0

@@ -1,0 +1,128 @@
+"""The BEVFormer-style encoder: pillar projection by hand, masking, spatial cross-attention against a hand-worked
+average, the frame-to-frame alignment, and a tiny model that learns with it."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from fiptr.model.encoder import BEVFormerEncoder, SpatialCrossAttention, build_encoder, project_to_cameras
+from fiptr.model.encoder.bevformer import pillar_points, previous_to_current
+from fiptr.model.encoder.temporal import warp_to_present
+from simdata.config import PRESETS as DATA_PRESETS
+from simdata.geometry import BEVGrid, pose_matrix
+from tests.fiptr.test_encoder import TINY, TINY_GRID, TINY_HW, camera_batch
+
+F_PX, CX, CY, H_PX, W_PX = 100.0, 64.0, 24.0, 48, 128
+
+
+def front_camera() -> tuple[torch.Tensor, torch.Tensor]:
+    """K and cam2ego of one camera at ego (1, 0, 1.5) looking along +x (camera x = -ego y, camera y = -ego z)."""
+    K = torch.tensor([[F_PX, 0, CX], [0, F_PX, CY], [0, 0, 1.0]])
+    cam2ego = torch.eye(4)
+    cam2ego[:3, :3] = torch.tensor([[0, 0, 1.0], [-1, 0, 0], [0, -1, 0]])  # columns: camera x, y, z in ego axes
+    cam2ego[:3, 3] = torch.tensor([1.0, 0.0, 1.5])
+    return K[None, None], cam2ego[None, None]
+
+
+def test_pillar_points_are_cell_centres_at_each_height():
+    grid = BEVGrid(-2.0, 2.0, -1.0, 1.0, 1.0)  # 2 rows x 4 columns
+    pts = pillar_points(grid, (0.5, 2.0))
+    assert pts.shape == (8, 2, 3)
+    assert pts[0, 0].tolist() == [-1.5, -0.5, 0.5] and pts[5, 1].tolist() == [-0.5, 0.5, 2.0]  # row 1, column 1
+
+
+def test_projection_matches_hand_computed_pixels_and_masks_points_behind_or_outside():
+    K, cam2ego = front_camera()
+    points = torch.tensor([[[10.0, 2.0, 1.5], [10.0, 0.0, 0.5]], [[-10.0, 0.0, 1.5], [3.0, 30.0, 1.5]]])
+    uv, visible = project_to_cameras(points, K, cam2ego, (H_PX, W_PX))
+    # (10, 2, 1.5): camera (x, y, z) = (-2, 0, 9) -> u = 100 * -2 / 9 + 64, v = 24
+    assert uv[0, 0, 0, 0].tolist() == pytest.approx([(64 - 200 / 9) / W_PX, 24 / H_PX])
+    # (10, 0, 0.5): camera (0, 1, 9) -> u = 64, v = 24 + 100 / 9 (below the horizon, a point to the left is left)
+    assert uv[0, 0, 0, 1].tolist() == pytest.approx([64 / W_PX, (24 + 100 / 9) / H_PX])
+    assert visible[0, 0, 0].tolist() == [True, True]
+    assert visible[0, 0, 1].tolist() == [False, False]  # behind the camera; and 30 m to the left at 2 m ahead
+
+
+def test_spatial_cross_attention_averages_the_cameras_that_see_the_pillar_and_ignores_unseen_queries():
+    torch.manual_seed(0)
+    C, N, L = 8, 3, 4
+    sca = SpatialCrossAttention(embed_dim=C, heads=1, points=1, heights=2)
+    with torch.no_grad():
+        sca.sampling_offsets.bias.zero_()  # sample exactly at the projections
+    # camera n's features are one constant vector c_n everywhere, so a sample reads value_proj(c_n)
+    consts = torch.randn(N, C)
+    feats = consts[None, :, :, None, None].expand(1, N, C, 3, 5).contiguous()
+    uv = torch.rand(1, N, L, 2, 2) * 0.6 + 0.2  # between the outer feature-pixel centres: no zero padding read
+    visible = torch.zeros(1, N, L, 2, dtype=torch.bool)
+    visible[0, 0, 0] = True  # query 0: cameras 0 and 2 see it (camera 2 only its upper point)
+    visible[0, 2, 0, 1] = True
+    visible[0, 1, 1] = True  # query 1: camera 1 only; queries 2, 3: no camera
+    query = torch.randn(1, L, C)
+    out = sca(query, feats, uv, visible)
+    values = sca.value_proj(consts)  # (N, C)
+    # query 0: camera 0 gives value_0 (both points seen, weights 1/2 + 1/2); camera 2 gives value_2 / 2 (one of
+    # the two equally weighted points); averaged over the 2 cameras
+    expected0 = sca.output_proj((values[0] + values[2] / 2) / 2)
+    assert out[0, 0].tolist() == pytest.approx(expected0.tolist(), abs=1e-5)
+    assert out[0, 1].tolist() == pytest.approx(sca.output_proj(values[1]).tolist(), abs=1e-5)
+    for q in (2, 3):  # no camera sees the pillar: nothing from the images
+        assert out[0, q].tolist() == pytest.approx(sca.output_proj.bias.tolist(), abs=1e-6)
+    other = sca(query, torch.randn_like(feats), uv, visible)
+    assert torch.allclose(other[0, 2:], out[0, 2:]) and not torch.allclose(other[0, :2], out[0, :2])
+
+
+def test_previous_frame_is_aligned_into_the_current_one():
+    grid = BEVGrid(-20.0, 20.0, -20.0, 20.0, 1.0)
+    # poses in the present frame: frame t-1 at x = -5, frame t at x = -2 (the ego drove 3 m along +x)
+    motion = torch.stack([torch.tensor(pose_matrix(-5.0, 0.0, 0.0)), torch.tensor(pose_matrix(-2.0, 0.0, 0.0))])
+    step = previous_to_current(motion[None].float(), 1)
+    bev = torch.zeros(1, 1, 1, grid.H, grid.W)
+    bev[..., 20, 30] = 1.0  # frame t-1: a blob at cell (row 20, col 30), x = 10.5 m
+    out = warp_to_present(bev, step[:, None], grid)[0, 0, 0]
+    assert out.argmax().item() == 20 * grid.W + 27  # 3 m closer in frame t: x = 7.5 m, column 27
+
+
+def bevformer_config():
+    enc = dataclasses.replace(TINY.encoder, kind="bevformer", bevformer_layers=1)
+    return dataclasses.replace(TINY, encoder=enc)
+
+
+def test_bevformer_encoder_shapes_and_gradients():
+    enc = build_encoder(bevformer_config(), TINY_GRID, TINY_HW, past_frames=3)
+    assert isinstance(enc, BEVFormerEncoder)
+    out = enc(camera_batch())
+    assert out["bev"].shape == (2, TINY.embed_dim, 80, 80) and torch.isfinite(out["bev"]).all()
+    out["bev"].square().mean().backward()
+    assert not [n for n, p in enc.named_parameters() if p.grad is None]
+
+
+def test_a_tiny_fipTR_with_the_bevformer_encoder_lowers_its_loss(tmp_path):
+    from fiptr.model.fiptr import build_model, build_targets
+    from fiptr.model.losses import build_criterion, weighted_sum
+    from simdata.config import CLASSES
+    from simdata.dataset import SimBEVDataset, collate
+    from simdata.generate import generate_dataset
+
+    data_cfg = dataclasses.replace(DATA_PRESETS["tiny"], episodes=3)
+    generate_dataset(data_cfg, tmp_path / "ds", progress=False)
+    ds = SimBEVDataset(tmp_path / "ds", "train")
+    torch.manual_seed(0)
+    cfg = bevformer_config()
+    model = build_model(cfg, ds.config)
+    criterion = build_criterion(cfg.matcher, cfg.loss, num_classes=len(CLASSES))
+    batch = collate([ds[i] for i in range(2)])
+    optimizer = torch.optim.AdamW(model.parameters(), lr=2e-3)
+    losses = []
+    for _ in range(10):
+        out = model(batch)
+        terms = criterion(out, build_targets(batch, ds.grid), flow=batch["flow"][:, 1:],
+                          flow_mask=batch["flow_mask"][:, 1:])  # fmt: skip
+        total = weighted_sum(terms, cfg.loss)
+        optimizer.zero_grad()
+        total.backward()
+        optimizer.step()
+        losses.append(total.item())
+    assert min(losses[-3:]) < 0.6 * losses[0], losses

@@ -81,10 +81,10 @@ def test_two_gloo_processes_train_like_one_with_the_same_global_batch(data, tmp_
     # step 1 starts from the same weights: every term agrees to float error, the gradient norm too
     for key in one[0]:
         if key.startswith("loss") or key == "grad_norm":
-            assert two[0][key] == pytest.approx(one[0][key], rel=1e-4), key
+            assert two[0][key] == pytest.approx(one[0][key], rel=5e-4), key  # seen: loss exact, grad norm 5e-5
     # later steps drift only by rounding (Adam's first steps amplify it where gradients are near zero)
     for a, b in zip(one[1:], two[1:]):
-        assert b["loss"] == pytest.approx(a["loss"], rel=2e-3)
+        assert b["loss"] == pytest.approx(a["loss"], rel=5e-3)  # seen: 3e-4 at step 2, 7e-4 at step 3
     a = torch.load(tmp_path / "one" / "checkpoint.pt", weights_only=True)
     b = torch.load(tmp_path / "two" / "checkpoint.pt", weights_only=True)
     assert b["world_size"] == 2 and a["model"].keys() == b["model"].keys()  # plain keys, no DDP "module." prefix

@@ -110,7 +110,7 @@ def train_and_score(entry: Entry, seed: int, *, preset: str, data: Path, run_dir
     metrics = score_checkpoint(run_dir / CHECKPOINT, data, device)
     return {"entry": entry.name, "kind": entry.kind, "track": entry.track, "seed": seed,
             "overrides": list(entry.overrides), "command": shlex.join(cmd), "resumed": resumed,
-            "train_seconds": seconds, "samples_per_s": _last_samples_per_s(run_dir),
+            "train_seconds": training_seconds(run_dir) or seconds, "samples_per_s": _last_samples_per_s(run_dir),
             "peak_rss_mib": usage.ru_maxrss / 1024, "metrics": metrics, "paper": entry.paper}  # fmt: skip
 
 
@@ -198,6 +198,22 @@ def git_commit(out: Path, message: str) -> None:
     paths = [os.path.relpath(p, out) for p in found]
     subprocess.run(["git", "-C", str(out), "add", "-f", "--", *paths], check=True)
     subprocess.run(["git", "-C", str(out), "commit", "-q", "-m", message, "--", *paths], check=False)
+
+
+def training_seconds(run_dir: Path) -> float:
+    """Seconds the run trained, over all its sessions: metrics.jsonl's elapsed_s restarts at each --resume, so
+    the total is the sum of each session's last value (a resumed run's own wall time would miss the earlier)."""
+    import json
+
+    total, last = 0.0, 0.0
+    for line in (run_dir / "metrics.jsonl").read_text().splitlines():
+        elapsed = json.loads(line).get("elapsed_s")
+        if elapsed is None:
+            continue
+        if elapsed < last:  # a new session began
+            total += last
+        last = elapsed
+    return total + last
 
 
 def _last_samples_per_s(run_dir: Path) -> float | None:

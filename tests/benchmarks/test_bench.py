@@ -90,3 +90,10 @@ def test_train_command_scales_the_presets_steps_for_the_camera_track(tmp_path):
     assert cmd[cmd.index("--steps") + 1] == str(2 * PRESETS["small"].train.steps) and "train.seed=2" in cmd
     assert "--steps" not in bench_module.train_command(oracle, 0, steps=None, **kw)
     assert bench_module.train_command(cams, 0, steps=3, **kw)[-1] == "3"  # a suite's or the command's steps win
+
+
+def test_training_seconds_add_up_the_sessions_of_a_resumed_run(tmp_path):
+    rows = [{"step": 1, "elapsed_s": 5.0}, {"step": 2, "elapsed_s": 9.0}, {"step": 2, "split": "val"},
+            {"step": 3, "elapsed_s": 2.0}, {"step": 4, "elapsed_s": 4.5}]  # fmt: skip
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert bench_module.training_seconds(tmp_path) == 9.0 + 4.5

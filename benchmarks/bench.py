@@ -23,7 +23,7 @@ from typing import Any
 from tqdm import tqdm
 
 from benchmarks.suites import Entry, Suite
-from simdata.storage import MANIFEST, write_json_atomic
+from simdata.storage import MANIFEST, write_json_atomic, write_text_atomic
 
 METRIC_KEYS = ("iou_near", "iou_far", "vpq_near", "vpq_far")
 RECORD = "record.json"
@@ -175,9 +175,7 @@ def write_reports(out: Path, suite: Suite, records: list[dict[str, Any]]) -> Non
                      f"{paper_iou} | {paper_vpq} |")  # fmt: skip
     if records:
         lines += ["", f"Machine: {records[-1].get('machine', '?')}."]
-    tmp = out / f".RESULTS.md.tmp-{os.getpid()}"
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, out / "RESULTS.md")
+    write_text_atomic(out / "RESULTS.md", "\n".join(lines) + "\n")
 
 
 def machine() -> str:

@@ -30,8 +30,9 @@ from fiptr.config import RunConfig
 from fiptr.evaluate import evaluate_model
 from fiptr.model.fiptr import FipTR, build_model, build_targets
 from fiptr.model.losses import SetCriterion, bev_segmentation_loss, build_criterion, weighted_sum
-from simdata.config import CLASSES, DatasetConfig, from_dict, to_dict
+from simdata.config import CLASSES, DatasetConfig, differing_fields, from_dict, to_dict
 from simdata.dataset import SimBEVDataset, collate
+from simdata.storage import write_text_atomic
 
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.jsonl"
@@ -292,9 +293,7 @@ def truncate_metrics(path: Path, step: int) -> None:
     if not path.exists():
         return
     kept = [line for line in path.read_text().splitlines(keepends=True) if _record_step(line) <= step]
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text("".join(kept))
-    os.replace(tmp, path)
+    write_text_atomic(path, "".join(kept))
 
 
 def _record_step(line: str) -> float:
@@ -304,28 +303,24 @@ def _record_step(line: str) -> float:
         return math.inf  # a line cut short by the kill
 
 
+def _leaf(d: dict[str, Any], dotted: str) -> Any:
+    for key in dotted.split("."):
+        d = d.get(key) if isinstance(d, dict) else None  # type: ignore[assignment]
+    return d
+
+
 def check_resumable(state: dict[str, Any], run: RunConfig, world_size: int, path: Path) -> None:
     """--resume continues only the run that wrote the checkpoint: same config, same number of ranks."""
     if state.get("config") != to_dict(run):
-        theirs, ours = _flatten(state.get("config") or {}), _flatten(to_dict(run))
-        diff = sorted(k for k in theirs.keys() | ours.keys() if theirs.get(k) != ours.get(k))
-        shown = ", ".join(f"{k}: {theirs.get(k)!r} there, {ours.get(k)!r} here" for k in diff[:3])
+        theirs, ours = state.get("config") or {}, to_dict(run)
+        shown = ", ".join(f"{k}: {_leaf(theirs, k)!r} there, {_leaf(ours, k)!r} here"
+                          for k in differing_fields(theirs, ours)[:3])  # fmt: skip
         raise ValueError(f"--resume: {path} was trained with another config ({shown}); use a new --out")
     if int(state.get("world_size", 1)) != world_size:
         raise ValueError(
             f"--resume: {path} was written by a run on {state.get('world_size', 1)} ranks, this one has "
             f"{world_size}; the global batch would change (resume with the same --nproc_per_node)"
         )
-
-
-def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
 
 
 def _scores(result: dict[str, Any]) -> dict[str, Any]:

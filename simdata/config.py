@@ -237,3 +237,15 @@ def apply_overrides(cfg: T, overrides: list[str]) -> T:
             raise ValueError(f"--set {key}: unknown key {parts[-1]!r}")
         node[parts[-1]] = value
     return from_dict(type(cfg), data)
+
+
+def differing_fields(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> list[str]:
+    """Dotted names of the leaves where two nested config dicts (to_dict form) differ, sorted."""
+    out: list[str] = []
+    for key in sorted(a.keys() | b.keys()):
+        x, y = a.get(key), b.get(key)
+        if isinstance(x, dict) and isinstance(y, dict):
+            out += differing_fields(x, y, f"{prefix}{key}.")
+        elif x != y:
+            out.append(f"{prefix}{key}")
+    return out

@@ -5,7 +5,6 @@ shards and their merge: simdata.shards.
 
 from __future__ import annotations
 
-import json
 import multiprocessing as mp
 import platform
 import time
@@ -226,8 +225,7 @@ def generate_dataset(cfg: DatasetConfig, out: Path, *, workers: int = 1, preset:
     bar.close()
     records.sort(key=lambda r: r["index"])
     if shard.count > 1:
-        path = write_shard_manifest(out, shard, cfg, preset, records)
-        return json.loads(path.read_text())
+        return write_shard_manifest(out, shard, cfg, preset, records)
     return finish_dataset(out, cfg, records, preset=preset)
 
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from simdata.config import DatasetConfig, from_dict, to_dict
+from simdata.config import DatasetConfig, differing_fields, from_dict, to_dict
 from simdata.storage import (
     FORMAT_NAME,
     FORMAT_VERSION,
@@ -84,7 +84,7 @@ def prepare_folder(out: Path, cfg: DatasetConfig, preset: str | None) -> bool:
                 f"writes version {FORMAT_VERSION}; use a new --out"
             )
         if theirs.get("config") != header["config"]:
-            field = _first_difference(theirs.get("config") or {}, header["config"])
+            field = differing_fields(theirs.get("config") or {}, header["config"])[0]
             raise FileExistsError(
                 f"{path}: an unfinished generation with another config (field {field!r} differs); rerun it with "
                 "the same flags to resume, or use a new --out"
@@ -121,12 +121,13 @@ def write_record(out: Path, rec: dict[str, Any]) -> None:
 
 
 def write_shard_manifest(out: Path, shard: Shard, cfg: DatasetConfig, preset: str | None,
-                         records: list[dict[str, Any]]) -> Path:  # fmt: skip
+                         records: list[dict[str, Any]]) -> dict[str, Any]:  # fmt: skip
+    """Write shards/i-of-N.json and return what it holds."""
     path = Path(out) / shard.manifest_name
     path.parent.mkdir(exist_ok=True)
     body = {**generation_header(cfg, preset), "shard": [shard.index, shard.count], "episodes": records}
     write_json_atomic(path, body)
-    return path
+    return body
 
 
 def remove_bookkeeping(out: Path, records: list[dict[str, Any]]) -> None:
@@ -197,15 +198,3 @@ def _read_json(path: Path) -> dict[str, Any]:
     if not isinstance(body, dict):
         raise DatasetError(f"{path}: expected a JSON object")
     return body
-
-
-def _first_difference(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> str:
-    for key in sorted(a.keys() | b.keys()):
-        x, y = a.get(key), b.get(key)
-        if isinstance(x, dict) and isinstance(y, dict):
-            inner = _first_difference(x, y, f"{prefix}{key}.")
-            if inner:
-                return inner
-        elif x != y:
-            return f"{prefix}{key}"
-    return ""

@@ -59,12 +59,16 @@ def write_npz_atomic(path: Path, arrays: dict[str, np.ndarray], compresslevel: i
 
 
 def write_json_atomic(path: Path, obj: Any) -> None:
+    write_text_atomic(path, json.dumps(obj, indent=1, sort_keys=False) + "\n")
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write text under a temporary name in the same folder, fsync, then rename over `path`."""
     path = Path(path)
     tmp = _atomic_target(path)
     try:
         with open(tmp, "w") as f:
-            json.dump(obj, f, indent=1, sort_keys=False)
-            f.write("\n")
+            f.write(text)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)

@@ -18,16 +18,13 @@ from torch import Tensor, nn
 from fiptr.config import EncoderConfig
 from fiptr.model.attention import DeformableAttention
 from fiptr.model.encoder.backbone import STRIDES, LSSNeck, ResNetBackbone
-from fiptr.model.encoder.temporal import invert_rigid, warp_to_present
+from fiptr.model.encoder.temporal import invert_rigid, present_cell_centres, warp_to_present
 from simdata.geometry import BEVGrid
 
 
 def pillar_points(grid: BEVGrid, heights_m: tuple[float, ...]) -> Tensor:
     """[H W, Z, 3] ego (x, y, z) of every cell centre (row-major, rows along y) at each of the Z heights."""
-    x = grid.x_min_m + (torch.arange(grid.W, dtype=torch.float32) + 0.5) * grid.resolution_m
-    y = grid.y_min_m + (torch.arange(grid.H, dtype=torch.float32) + 0.5) * grid.resolution_m
-    yy, xx = torch.meshgrid(y, x, indexing="ij")
-    xy = torch.stack([xx, yy], dim=-1).reshape(-1, 1, 2).expand(-1, len(heights_m), 2)
+    xy = present_cell_centres(grid)[..., :2].reshape(-1, 1, 2).expand(-1, len(heights_m), 2)
     z = torch.tensor(heights_m, dtype=torch.float32).view(1, -1, 1).expand(xy.shape[0], -1, 1)
     return torch.cat([xy, z], dim=-1)
 

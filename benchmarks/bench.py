@@ -30,9 +30,14 @@ RECORD = "record.json"
 
 
 def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None, device: str = "cpu",
-              seeds: int | None = None, steps: int | None = None, progress: bool = True,
-              commit: bool = False) -> list[dict[str, Any]]:  # fmt: skip
-    """Run (or resume) `suite`; return every run's record in suite order."""
+              seeds: int | None = None, steps: int | None = None, progress: bool = True, commit: bool = False,
+              only: tuple[str, ...] = ()) -> list[dict[str, Any]]:  # fmt: skip
+    """Run (or resume) `suite`; return every run's record in suite order. With `only`, run just those entries
+    (the reports still show every entry's finished runs)."""
+    unknown = sorted(set(only) - {e.name for e in suite.entries})
+    if unknown:
+        raise ValueError(f"--only: suite {suite.name} has no entry {unknown[0]!r}; its entries: "
+                         f"{', '.join(e.name for e in suite.entries)}")  # fmt: skip
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     data = Path(data) if data is not None else ensure_dataset(out / "data", preset, progress)
@@ -47,6 +52,8 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
         bar.set_postfix(run=f"{entry.name}" + (f" seed {seed}" if seed is not None else ""))
         if path.exists():
             records.append(_load(path))
+            continue
+        if only and entry.name not in only:
             continue
         run_dir.mkdir(parents=True, exist_ok=True)
         if entry.trained:

@@ -2,6 +2,7 @@
 FLOPs per sample and the achieved FLOP/s as a fraction of a large matmul's, measured in the same run.
 
     python -m benchmarks.model_speed --data data/small [--preset small] [--input oracle-bev] [--amp bf16]
+        [--encoder bevdet4d bevformer]
 
 Each configuration runs in its own process (peak memory is the process's maximum resident set).
 """
@@ -83,12 +84,16 @@ def measure(run: RunConfig, data: Path, batch_size: int, steps: int) -> dict[str
             lambda: predict_instances(out["pred_logits"].float(), out["pred_masks"].float()), steps
         )
         stages["total"] = timed(lambda: predict_instances(*_logits_and_masks(model(one))), steps)
-    with FlopCounterMode(display=False) as counter:  # outside no_grad: the counter's module hooks need autograd
+    # FlopCounterMode's module tracker trips over parameters that require grad inside a no_grad region (the
+    # BEVFormer encoder's past frames): count with frozen parameters instead, after the timing
+    model.requires_grad_(False)
+    with FlopCounterMode(display=False) as counter:
         model(one)
     flops = counter.get_total_flops()
     peak = matmul_flops_per_s(dtype=torch.bfloat16 if amp else torch.float32)
     return {
         "input": run.model.encoder.input,
+        "encoder": run.model.encoder.kind,
         "amp": run.train.amp,
         "params_M": sum(p.numel() for p in model.parameters()) / 1e6,
         "train_samples_per_s": batch_size / step_s,
@@ -108,39 +113,42 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--preset", choices=sorted(PRESETS), default="small")
     parser.add_argument("--input", nargs="*", default=["oracle-bev", "cameras"], choices=["oracle-bev", "cameras"])
     parser.add_argument("--amp", nargs="*", default=["none", "bf16"], choices=["none", "bf16"])
+    parser.add_argument("--encoder", nargs="*", default=["bevdet4d"], choices=["bevdet4d", "bevformer"],
+                        help="camera-track encoders to measure (the oracle-bev track has none)")
     parser.add_argument("--batch-size", type=int)
     parser.add_argument("--steps", type=int, default=3)
     parser.add_argument("--one", help=argparse.SUPPRESS)  # internal: run one configuration, print JSON
     args = parser.parse_args(argv)
     base = PRESETS[args.preset]
     if args.one:
-        input_, amp = args.one.split(",")
+        input_, amp, kind = args.one.split(",")
+        encoder = dataclasses.replace(base.model.encoder, input=input_, kind=kind)
         run = dataclasses.replace(
             base,
-            model=dataclasses.replace(base.model, encoder=dataclasses.replace(base.model.encoder, input=input_)),
+            model=dataclasses.replace(base.model, encoder=encoder),
             train=dataclasses.replace(base.train, amp=amp),
         )
         print(json.dumps(measure(run, args.data, args.batch_size or base.train.batch_size, args.steps)))
         return 0
     print(f"preset {args.preset}; {torch.get_num_threads()} threads; one process per row\n")
-    print("| input | amp | params | train samples/s | latency ms (encoder / predictor / decoder / inference / total) "
+    print("| input | encoder | amp | params | train samples/s | latency ms (encoder / predictor / decoder / inference / total) "
           "| GFLOPs/sample | achieved GFLOP/s (of matmul's) | peak RSS MiB |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|---|")
-    for input_ in args.input:
-        for amp in args.amp:
-            cmd = [sys.executable, "-m", "benchmarks.model_speed", "--data", str(args.data), "--preset", args.preset,
-                   "--steps", str(args.steps), "--one", f"{input_},{amp}"]  # fmt: skip
-            if args.batch_size:
-                cmd += ["--batch-size", str(args.batch_size)]
-            r = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.splitlines()[-1])
-            lat = r["latency_ms"]
-            print(
-                f"| {input_} | {amp} | {r['params_M']:.2f} M | {r['train_samples_per_s']:.2f} | "
-                f"{lat['encoder']:.0f} / {lat['predictor']:.0f} / {lat['decoder']:.0f} / {lat['inference']:.0f} / "
-                f"**{lat['total']:.0f}** | {r['gflops_per_sample']:.1f} | {r['achieved_gflops_per_s']:.1f} of "
-                f"{r['matmul_gflops_per_s']:.0f} ({100 * r['fraction_of_matmul']:.0f} %) | {r['peak_rss_MiB']:.0f} |",
-                flush=True,
-            )
+    print("|---|---|---|---|---|---|---|---|---|")
+    rows = [(i, k, a) for i in args.input for k in (args.encoder if i == "cameras" else ["-"]) for a in args.amp]
+    for input_, kind, amp in rows:
+        cmd = [sys.executable, "-m", "benchmarks.model_speed", "--data", str(args.data), "--preset", args.preset,
+               "--steps", str(args.steps), "--one", f"{input_},{amp},{kind if kind != '-' else 'bevdet4d'}"]
+        if args.batch_size:
+            cmd += ["--batch-size", str(args.batch_size)]
+        r = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.splitlines()[-1])
+        lat = r["latency_ms"]
+        print(
+            f"| {input_} | {kind} | {amp} | {r['params_M']:.2f} M | {r['train_samples_per_s']:.2f} | "
+            f"{lat['encoder']:.0f} / {lat['predictor']:.0f} / {lat['decoder']:.0f} / {lat['inference']:.0f} / "
+            f"**{lat['total']:.0f}** | {r['gflops_per_sample']:.1f} | {r['achieved_gflops_per_s']:.1f} of "
+            f"{r['matmul_gflops_per_s']:.0f} ({100 * r['fraction_of_matmul']:.0f} %) | {r['peak_rss_MiB']:.0f} |",
+            flush=True,
+        )
     return 0
 
 

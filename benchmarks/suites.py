@@ -62,6 +62,9 @@ MAIN = Suite(
         Entry("fiptr-oracle-bev", track="oracle-bev"),
         # from scratch, the camera track only starts to localise vehicles after ~750 steps of `small`
         Entry("fiptr-cameras", track="cameras", steps_scale=2.0, paper=FIPTR_T),
+        # the paper's lower block: FipTR-R50 with the BEVFormer encoder
+        Entry("fiptr-bevformer", track="cameras", overrides=("model.encoder.kind=bevformer",), steps_scale=2.0,
+              paper=_paper(57.6, 33.6, 50.1, 30.6)),  # fmt: skip
     ),
     seeds=3,
 )

@@ -30,15 +30,19 @@ class EncoderConfig:
     depth_max_m: float = 60.0
     depth_bins: int = 59
     depth_supervision: bool = False  # BEVDepth's idea: supervise the depth distribution with rendered depth
-    # kind "bevformer": encoder layers per input frame, and the ego heights of each BEV query's pillar points
+    # kind "bevformer": encoder layers per input frame, the ego heights of each BEV query's pillar points, and
+    # the queries' grid as a divisor of the label grid (F0 is upsampled bilinearly to the label grid)
     bevformer_layers: int = 2
     pillar_heights_m: tuple[float, ...] = (0.5, 1.5, 2.5, 3.5)
+    bevformer_stride: int = 1
 
     def __post_init__(self) -> None:
         if self.kind not in ENCODERS:
             raise ValueError(f"encoder.kind must be one of {', '.join(ENCODERS)}, got {self.kind!r}")
         if self.input not in INPUTS:
             raise ValueError(f"encoder.input must be one of {', '.join(INPUTS)}, got {self.input!r}")
+        if self.bevformer_stride < 1:
+            raise ValueError(f"encoder.bevformer_stride must be >= 1, got {self.bevformer_stride}")
         if self.feature_stride not in (8, 16):
             raise ValueError(f"encoder.feature_stride must be 8 or 16, got {self.feature_stride}")
         if len(self.backbone_channels) != len(self.backbone_blocks):
@@ -202,6 +206,9 @@ PRESETS: dict[str, RunConfig] = {
             bev_channels=32,
             depth_bins=30,
             depth_supervision=True,
+            # BEVFormer's queries on the predictor's 50 x 50 grid: at 100 x 100 a step of 4 took 12 s
+            # (0.32 samples/s, 6.7 GiB) on this CPU, 12x the LSS encoder's
+            bevformer_stride=2,
         ),  # fmt: skip
         # 1,000 steps of 4 (two epochs) fill the 15-minute budget in bf16; lr 6e-4 reached VPQ 23.5/9.6 (near/far)
         # in that budget where the paper's 2e-4 (tuned for 20 epochs) reached 14.4/4.2. bf16 autocast: 1.3x the

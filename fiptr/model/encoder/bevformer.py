@@ -7,9 +7,15 @@ SCA (BEVFormer): each query's pillar of reference points at a few heights is pro
 camera's features; the sum over the cameras that see some point of the pillar is divided by their number. TSA:
 deformable attention whose values are the previous frame's BEV aligned to the current ego frame with
 `ego_motion` (the queries themselves at the first frame, as BEVFormer without history).
+
+As BEVFormer's training does, the past frames' BEVs (backbone included) are computed without gradients: only
+the present frame trains the encoder, which makes a step about as cheap as one frame's backward pass. The
+queries may sit on a grid coarser than the labels' (`bevformer_stride`); F0 is then upsampled bilinearly.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import torch
 import torch.nn.functional as F
@@ -81,24 +87,43 @@ class SpatialCrossAttention(nn.Module):
         nn.init.zeros_(self.attention_weights.bias)
 
     def forward(self, query: Tensor, feats: Tensor, uv: Tensor, visible: Tensor) -> Tensor:
-        """query [B, L, C], feats [B, N, C, fh, fw], uv [B, N, L, Z, 2] in [0, 1], visible [B, N, L, Z] -> [B, L, C]."""
+        """query [B, L, C], feats [B, N, C, fh, fw], uv [B, N, L, Z, 2] in [0, 1], visible [B, N, L, Z] -> [B, L, C].
+
+        As BEVFormer does, each camera samples only for the queries whose pillar it sees (a surround rig sees a
+        query from ~1.1 of its 6 cameras): they are gathered into L' <= L slots per camera, padded with
+        zero-weight slots, and the results are scattered back.
+        """
         B, L, C = query.shape
         N, fh, fw = feats.shape[1], feats.shape[-2], feats.shape[-1]
         M, Z, K = self.heads, self.heights, self.points
+        seen = visible.any(-1)  # (B, N, L): the camera sees some point of the pillar
+        slots = int(seen.sum(-1).max())
+        if slots == 0:
+            return self.output_proj(query.new_zeros(B, L, C))
+        # per camera the indices of the queries it sees first, then unseen ones as padding
+        order = torch.argsort(seen.to(torch.int8), dim=-1, descending=True, stable=True)[..., :slots]  # (B, N, L')
+
         offsets = self.sampling_offsets(query).view(B, L, M, Z, K, 2)
         offsets = offsets / torch.tensor([fw, fh], dtype=offsets.dtype, device=offsets.device)
         weights = self.attention_weights(query).view(B, L, M, Z * K).softmax(-1).view(B, L, M, Z, K)
+        offsets = torch.gather(offsets[:, None].expand(B, N, L, M, Z, K, 2), 2,
+                               order.view(B, N, slots, 1, 1, 1, 1).expand(B, N, slots, M, Z, K, 2))  # fmt: skip
+        weights = torch.gather(weights[:, None].expand(B, N, L, M, Z, K), 2,
+                               order.view(B, N, slots, 1, 1, 1).expand(B, N, slots, M, Z, K))  # fmt: skip
+        uv = torch.gather(uv, 2, order.view(B, N, slots, 1, 1).expand(B, N, slots, Z, 2))
+        vis = torch.gather(visible, 2, order.view(B, N, slots, 1).expand(B, N, slots, Z))  # padding: all False
         values = self.value_proj(feats.flatten(3).transpose(2, 3))  # (B, N, fh fw, C)
         values = values.transpose(2, 3).reshape(B * N * M, C // M, fh, fw)
-        loc = uv[:, :, :, None, :, None, :] + offsets[:, None]  # (B, N, L, M, Z, K, 2)
-        grid = (2 * loc - 1).permute(0, 1, 3, 2, 4, 5, 6).reshape(B * N * M, L, Z * K, 2)
+        loc = uv[:, :, :, None, :, None, :] + offsets  # (B, N, L', M, Z, K, 2)
+        grid = (2 * loc - 1).permute(0, 1, 3, 2, 4, 5, 6).reshape(B * N * M, slots, Z * K, 2)
         sampled = F.grid_sample(values, grid.to(values.dtype), mode="bilinear", padding_mode="zeros",
-                                align_corners=False)  # (B N M, C/M, L, Z K)  # fmt: skip
-        w = weights[:, None] * visible[:, :, :, None, :, None].to(weights.dtype)  # (B, N, L, M, Z, K)
-        w = w.permute(0, 1, 3, 2, 4, 5).reshape(B * N * M, 1, L, Z * K)
-        per_camera = (sampled * w.to(sampled.dtype)).sum(-1).view(B, N, C, L)
-        seen = visible.any(-1).to(per_camera.dtype)  # (B, N, L): the camera sees some point of the pillar
-        out = per_camera.sum(1) / seen.sum(1).clamp_min(1.0)[:, None]  # (B, C, L)
+                                align_corners=False)  # (B N M, C/M, L', Z K)  # fmt: skip
+        w = weights * vis[:, :, :, None, :, None].to(weights.dtype)  # (B, N, L', M, Z, K)
+        w = w.permute(0, 1, 3, 2, 4, 5).reshape(B * N * M, 1, slots, Z * K)
+        cams = (sampled * w.to(sampled.dtype)).sum(-1).view(B, N, C, slots)
+        src = cams.permute(0, 2, 1, 3).reshape(B, C, N * slots)
+        total = src.new_zeros(B, C, L).scatter_add_(2, order.reshape(B, 1, N * slots).expand(B, C, -1), src)
+        out = total / seen.sum(1).clamp_min(1).to(total.dtype)[:, None]  # (B, C, L)
         return self.output_proj(out.transpose(1, 2))
 
 
@@ -137,6 +162,11 @@ class BEVFormerEncoder(nn.Module):
     def __init__(self, *, cfg: EncoderConfig, embed_dim: int, grid: BEVGrid, image_hw: tuple[int, int],
                  past_frames: int, heads: int = 4, points: int = 2) -> None:  # fmt: skip
         super().__init__()
+        s = cfg.bevformer_stride
+        if grid.H % s or grid.W % s:
+            raise ValueError(f"encoder.bevformer_stride {s} must divide the {grid.H} x {grid.W} grid")
+        self.label_hw, self.stride = (grid.H, grid.W), s
+        grid = dataclasses.replace(grid, resolution_m=grid.resolution_m * s)  # the queries' grid
         self.grid, self.image_hw, self.past_frames = grid, image_hw, past_frames
         self.first_level = STRIDES.index(cfg.feature_stride)
         self.backbone = ResNetBackbone(cfg.backbone_channels, cfg.backbone_blocks)
@@ -161,10 +191,6 @@ class BEVFormerEncoder(nn.Module):
         B, T, N = images.shape[:3]
         if T != self.past_frames:
             raise ValueError(f"BEVFormerEncoder was built for {self.past_frames} past frames, got {T}")
-        H, W = self.grid.H, self.grid.W
-        levels = self.backbone(images.flatten(0, 2))
-        feats = self.feat_proj(self.neck(*levels[self.first_level :]))  # (B T N, C, fh, fw)
-        feats = feats.view(B, T, N, *feats.shape[1:])
         with torch.autocast(images.device.type, enabled=False):  # projections in fp32
             uv, visible = project_to_cameras(self.pillars, batch["intrinsics"].flatten(0, 1),
                                              batch["cam2ego"].flatten(0, 1), self.image_hw)  # fmt: skip
@@ -174,13 +200,26 @@ class BEVFormerEncoder(nn.Module):
         pos = self.bev_pos[None]
         bev: Tensor | None = None
         for t in range(T):
-            q = self.bev_queries[None].expand(B, -1, -1)
-            if bev is None:
-                prev = q.transpose(1, 2).reshape(B, -1, H, W)
-            else:  # frame t-1's BEV in frame t's ego frame
-                prev = warp_to_present(bev[:, None], previous_to_current(motion, t)[:, None], self.grid)[:, 0]
-            for layer in self.layers:
-                q = layer(q, pos, ref, prev, feats[:, t], uv[:, t], visible[:, t])
-            bev = q.transpose(1, 2).reshape(B, -1, H, W)
+            with torch.set_grad_enabled(torch.is_grad_enabled() and t == T - 1):
+                bev = self.frame_bev(images[:, t], bev, motion, t, uv[:, t], visible[:, t], ref, pos)
         assert bev is not None
+        if self.stride > 1:
+            bev = F.interpolate(bev, size=self.label_hw, mode="bilinear", align_corners=False)
         return {"bev": bev}
+
+    def frame_bev(self, images: Tensor, bev: Tensor | None, motion: Tensor, t: int, uv: Tensor, visible: Tensor,
+                  ref: Tensor, pos: Tensor) -> Tensor:  # fmt: skip
+        """Frame t's BEV [B, C, H, W] on the queries' grid from its images [B, N, 3, h, w] and frame t-1's BEV."""
+        B, N = images.shape[:2]
+        H, W = self.grid.H, self.grid.W
+        levels = self.backbone(images.flatten(0, 1))
+        feats = self.feat_proj(self.neck(*levels[self.first_level :]))  # (B N, C, fh, fw)
+        feats = feats.view(B, N, *feats.shape[1:])
+        q = self.bev_queries[None].expand(B, -1, -1)
+        if bev is None:
+            prev = q.transpose(1, 2).reshape(B, -1, H, W)
+        else:  # frame t-1's BEV in frame t's ego frame
+            prev = warp_to_present(bev[:, None], previous_to_current(motion, t)[:, None], self.grid)[:, 0]
+        for layer in self.layers:
+            q = layer(q, pos, ref, prev, feats, uv, visible)
+        return q.transpose(1, 2).reshape(B, -1, H, W)

@@ -16,8 +16,8 @@ TRACKS = ("cameras", "oracle-bev")
 class Entry:
     """One row of a table.
 
-    kind: "fiptr" (trained, then scored on the test split) or a reference predictor ("static",
-        "constant-velocity"), which needs no training and no seed.
+    kind: "fiptr" (trained, then scored on the test split; the dense baseline too, by its overrides) or a
+        reference predictor ("static", "constant-velocity"), which needs no training and no seed.
     track: the input of a trained entry ("cameras" or "oracle-bev").
     overrides: `fiptr train --set` strings.
     steps_scale: training steps as a multiple of the preset's (when the suite or the command sets none).
@@ -53,6 +53,12 @@ def _paper(iou_near: float, iou_far: float, vpq_near: float, vpq_far: float) -> 
 # ablations (Tables 2, 4, 5); our `shared-mask-heads` shares the context CNN and the instance-query MLP together,
 # where the paper's Table 4 shares them one at a time (context CNN: 48.7 / 30.6 / 41.9 / 26.0).
 FIPTR_T = _paper(59.0, 36.6, 53.3, 33.6)
+# The dense baseline's row: BEVerse-T, the dense model with FipTR-T's encoder and backbone (the paper's deltas
+# for FipTR-T are against it); ours has PowerBEV's kind of CNN predictor and FIERY's heads and post-processing.
+DENSE = ("model.kind=dense", "model.predictor.kind=cnn")
+BEVERSE_T = _paper(57.7, 35.9, 48.8, 29.7)
+BEVFORMER = ("model.encoder.kind=bevformer",)
+VANILLA_DA = ("model.predictor.use_flow=false",)
 MAIN = Suite(
     "main",
     "Main result (paper Table 1)",
@@ -60,10 +66,12 @@ MAIN = Suite(
         Entry("static", kind="static"),
         Entry("constant-velocity", kind="constant-velocity"),
         Entry("fiptr-oracle-bev", track="oracle-bev"),
+        Entry("dense-oracle-bev", track="oracle-bev", overrides=DENSE),
         # from scratch, the camera track only starts to localise vehicles after ~750 steps of `small`
         Entry("fiptr-cameras", track="cameras", steps_scale=2.0, paper=FIPTR_T),
+        Entry("dense-cameras", track="cameras", overrides=DENSE, steps_scale=2.0, paper=BEVERSE_T),
         # the paper's lower block: FipTR-R50 with the BEVFormer encoder
-        Entry("fiptr-bevformer", track="cameras", overrides=("model.encoder.kind=bevformer",), steps_scale=2.0,
+        Entry("fiptr-bevformer", track="cameras", overrides=BEVFORMER, steps_scale=2.0,
               paper=_paper(57.6, 33.6, 50.1, 30.6)),  # fmt: skip
     ),
     seeds=3,
@@ -72,10 +80,23 @@ PREDICTOR = Suite(
     "predictor",
     "Future BEV predictor (paper Table 2)",
     (
-        Entry(
-            "deformable-attention", overrides=("model.predictor.use_flow=false",), paper=_paper(57.8, 36.4, 52.5, 33.3)
-        ),
+        Entry("rnn", overrides=("model.predictor.kind=rnn",), paper=_paper(51.8, 30.2, 46.7, 27.7)),
+        Entry("cnn", overrides=("model.predictor.kind=cnn",), paper=_paper(58.8, 36.8, 52.4, 33.0)),
+        Entry("deformable-attention", overrides=VANILLA_DA, paper=_paper(57.8, 36.4, 52.5, 33.3)),
         Entry("fada", overrides=("model.predictor.use_flow=true",), paper=FIPTR_T),
+    ),
+)
+ENCODERS = Suite(
+    "encoders",
+    "Vanilla and flow-aware deformable attention with each temporal BEV encoder (paper Table 3)",
+    (
+        Entry("bevdet4d-da", track="cameras", overrides=VANILLA_DA, steps_scale=2.0,
+              paper=_paper(60.9, 40.4, 55.8, 36.9)),  # paper: FipTR-S  # fmt: skip
+        Entry("bevdet4d-fada", track="cameras", steps_scale=2.0, paper=_paper(61.7, 40.4, 56.1, 37.0)),
+        Entry("bevformer-da", track="cameras", overrides=BEVFORMER + VANILLA_DA, steps_scale=2.0,
+              paper=_paper(62.0, 40.8, 56.6, 37.6)),  # paper: FipTR-R101  # fmt: skip
+        Entry("bevformer-fada", track="cameras", overrides=BEVFORMER, steps_scale=2.0,
+              paper=_paper(62.9, 40.7, 57.2, 37.8)),
     ),
 )
 SHARED = Suite(
@@ -102,14 +123,23 @@ MATCHING = Suite(
         Entry("multi-frame-mask", overrides=("model.matcher.mode=multi",), paper=FIPTR_T),
     ),
 )
-ABLATIONS = (PREDICTOR, SHARED, MATCHING)
+ABLATIONS = (PREDICTOR, ENCODERS, SHARED, MATCHING)
 
 
 def tiny_suite() -> Suite:
-    """Every suite's entries on both tracks, a few steps each: the end-to-end check the tests run."""
-    entries = [e for e in MAIN.entries]
-    for suite in ABLATIONS:
-        entries += [Entry(f"{suite.name}/{e.name}", track=e.track, overrides=e.overrides) for e in suite.entries]
+    """Every suite's distinct entries (the same track and overrides run once), a few steps each: the end-to-end
+    check the tests run."""
+    from fiptr.config import RunConfig
+    from simdata.config import apply_overrides, to_dict
+
+    entries, seen = [], []
+    for suite in (MAIN, *ABLATIONS):
+        for e in suite.entries:
+            key = (e.kind, e.track, to_dict(apply_overrides(RunConfig(), list(e.overrides))))
+            if key not in seen:
+                seen.append(key)
+                name = e.name if suite is MAIN else f"{suite.name}/{e.name}"
+                entries.append(Entry(name, kind=e.kind, track=e.track, overrides=e.overrides))
     return Suite("tiny", "Every suite's entries (a few steps each, tiny preset)", tuple(entries), seeds=1, steps=4)
 
 

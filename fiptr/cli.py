@@ -151,7 +151,6 @@ def draw_predictions(model: Any, ds: Any, out: Path, count: int, device: str, th
     """PNGs of the first `count` evenly spaced samples: ground truth above prediction, t = 0..4 across."""
     import torch
 
-    from fiptr.model.inference import predict_instances
     from fiptr.pictures import prediction_strip
     from simdata.dataset import collate
     from simdata.show import write_png
@@ -162,7 +161,7 @@ def draw_predictions(model: Any, ds: Any, out: Path, count: int, device: str, th
         batch = {key: [x.to(device) for x in v] if isinstance(v, list) else v.to(device) for key, v in batch.items()}
         with torch.no_grad():
             o = model(batch)
-        pred = predict_instances(o["pred_logits"], o["pred_masks"], threshold)[0].cpu().numpy()
+        pred = model.instances(o, threshold)[0].cpu().numpy()
         strip = prediction_strip(batch["instance"][0].cpu().numpy(), pred, batch["drivable"][0].cpu().numpy())
         write_png(out.with_name(f"{out.stem}_sample{i}.png"), strip)
 

@@ -13,6 +13,8 @@ ENCODERS = ("bevdet4d", "bevformer")
 INPUTS = ("cameras", "oracle-bev")
 MATCHING = ("multi", "single", "none")
 MASK_LOSSES = ("focal", "bce")
+PREDICTORS = ("attention", "cnn", "rnn")
+MODELS = ("fiptr", "dense")
 
 
 @dataclass(frozen=True)
@@ -53,8 +55,11 @@ class EncoderConfig:
 
 @dataclass(frozen=True)
 class PredictorConfig:
-    """Flow-aware BEV predictor: unified future queries, per-step flow CNNs and FADA layers."""
+    """Future BEV predictor: "attention" is the paper's (unified future queries, per-step flow CNNs and FADA or
+    vanilla deformable attention layers); "cnn" and "rnn" are the convolutional ones of its Table 2
+    (fiptr.model.conv_predictors), which read only `kind`."""
 
+    kind: str = "attention"
     layers: int = 4  # per future step
     heads: int = 8
     points: int = 4
@@ -62,6 +67,10 @@ class PredictorConfig:
     dropout: float = 0.1
     use_flow: bool = True  # False: vanilla deformable attention (the ablation)
     share_flow_cnn: bool = False  # ablation: one flow CNN for every step
+
+    def __post_init__(self) -> None:
+        if self.kind not in PREDICTORS:
+            raise ValueError(f"predictor.kind must be one of {', '.join(PREDICTORS)}, got {self.kind!r}")
 
 
 @dataclass(frozen=True)
@@ -114,13 +123,27 @@ class LossConfig:
 
 
 @dataclass(frozen=True)
+class DenseConfig:
+    """The dense baseline (model kind "dense", FIERY / PowerBEV style): its targets and its post-processing."""
+
+    centre_sigma_m: float = 1.5  # the centerness Gaussian's sigma (FIERY: 3 cells of 0.5 m)
+    seg_pos_weight: float = 2.0  # vehicle cells weigh twice background in the segmentation loss (FIERY)
+    centre_threshold: float = 0.1  # post-processing: centres are local maxima of centerness above this
+    nms_kernel: int = 3  # cells, the max-pool window of the centre NMS
+    max_centres: int = 100
+    match_distance_cells: float = 3.0  # an instance keeps its id when its flow-warped centre lands this close
+
+
+@dataclass(frozen=True)
 class ModelConfig:
+    kind: str = "fiptr"  # "dense": the dense baseline (same encoder and predictor, dense heads, post-processing)
     embed_dim: int = 256
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     predictor: PredictorConfig = field(default_factory=PredictorConfig)
     decoder: DecoderConfig = field(default_factory=DecoderConfig)
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
     loss: LossConfig = field(default_factory=LossConfig)
+    dense: DenseConfig = field(default_factory=DenseConfig)
     mask_threshold: float = 0.3  # inference: a cell is foreground where max_q score_q * sigmoid(mask_q) > this
     # The predictor and decoder run on the label grid pooled by this factor; mask logits and flow are upsampled
     # back to the label grid. 1 is the paper's design; 2 quarters their cost for the CPU presets (measured on
@@ -128,6 +151,8 @@ class ModelConfig:
     bev_stride: int = 1
 
     def __post_init__(self) -> None:
+        if self.kind not in MODELS:
+            raise ValueError(f"model.kind must be one of {', '.join(MODELS)}, got {self.kind!r}")
         if self.bev_stride < 1:
             raise ValueError(f"bev_stride must be >= 1, got {self.bev_stride}")
         for name, heads in (("predictor", self.predictor.heads), ("decoder", self.decoder.heads)):

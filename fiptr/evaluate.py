@@ -67,10 +67,10 @@ def evaluate_model(
     amp: bool = False,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Score a FipTR model on (the first `limit` samples of) a SimBEVDataset, batched."""
+    """Score a model (FipTR or the dense baseline: its `instances` method gives the ids) on (the first `limit`
+    samples of) a SimBEVDataset, batched."""
     from torch.utils.data import DataLoader, Subset
 
-    from fiptr.model.inference import predict_instances
     from simdata.dataset import collate
 
     was_training = model.training
@@ -84,7 +84,7 @@ def evaluate_model(
         batch = {k: [x.to(dev) for x in v] if isinstance(v, list) else v.to(dev) for k, v in batch.items()}
         with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=amp):
             out = model(batch)
-        pred = predict_instances(out["pred_logits"].float(), out["pred_masks"].float(), threshold)
+        pred = model.instances(out, threshold)
         metrics.update(pred.cpu().numpy(), batch["instance"].cpu().numpy())
     model.train(was_training)
     return metrics.compute()

@@ -28,8 +28,8 @@ from tqdm import tqdm
 from fiptr import distributed
 from fiptr.config import RunConfig
 from fiptr.evaluate import evaluate_model
-from fiptr.model.fiptr import FipTR, build_model, build_targets
-from fiptr.model.losses import SetCriterion, bev_segmentation_loss, build_criterion, weighted_sum
+from fiptr.model.fiptr import build_model, build_targets
+from fiptr.model.losses import bev_segmentation_loss, build_criterion, weighted_sum
 from simdata.config import CLASSES, DatasetConfig, differing_fields, from_dict, to_dict
 from simdata.dataset import SimBEVDataset, collate
 from simdata.storage import write_text_atomic
@@ -94,35 +94,53 @@ def to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
     return {k: [x.to(device) for x in v] if isinstance(v, list) else v.to(device) for k, v in batch.items()}
 
 
+def build_training_criterion(run: RunConfig, resolution_m: float) -> nn.Module:
+    """FipTR's SetCriterion, or the dense baseline's DenseCriterion (its sigma in cells of `resolution_m`)."""
+    m = run.model
+    if m.kind == "dense":
+        from fiptr.baselines.dense import DenseCriterion
+
+        return DenseCriterion(sigma_cells=m.dense.centre_sigma_m / resolution_m, seg_pos_weight=m.dense.seg_pos_weight)
+    return build_criterion(m.matcher, m.loss, num_classes=len(CLASSES))
+
+
 def compute_losses(
     model: nn.Module,
-    criterion: SetCriterion,
+    criterion: nn.Module,
     batch: dict[str, Any],
     ds: SimBEVDataset,
     run: RunConfig,
     amp: bool,
     ctx: distributed.Context | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """The weighted total and the unweighted terms of one batch; `model` may be wrapped in DDP."""
+    """The total and the unweighted terms of one batch; `model` may be wrapped in DDP."""
     device = next(model.parameters()).device
     count_mean = ctx.count_mean if ctx is not None and ctx.distributed else None
     with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
         outputs = model(batch)
     outputs = {k: _to_float(v) for k, v in outputs.items()}  # losses in fp32 whatever the autocast did
-    targets = build_targets(batch, ds.grid)
-    losses = criterion(
-        outputs, targets, flow=batch["flow"][:, 1:], flow_mask=batch["flow_mask"][:, 1:], count_mean=count_mean
-    )
+    extra: dict[str, torch.Tensor] = {}
     if run.model.encoder.depth_supervision and "depth_logits" in outputs:
         from fiptr.model.encoder import depth_loss
 
         enc = run.model.encoder
-        losses["loss_depth"] = depth_loss(outputs["depth_logits"], batch["depth"], depth_min_m=enc.depth_min_m,
-                                          depth_max_m=enc.depth_max_m, count_mean=count_mean)  # fmt: skip
+        extra["loss_depth"] = depth_loss(outputs["depth_logits"], batch["depth"], depth_min_m=enc.depth_min_m,
+                                         depth_max_m=enc.depth_max_m, count_mean=count_mean)  # fmt: skip
     if "bev_seg_logits" in outputs:
-        losses["loss_bev_seg"] = bev_segmentation_loss(outputs["bev_seg_logits"], batch["instance"][:, 0] > 0,
-                                                       count_mean)  # fmt: skip
-    return weighted_sum(losses, run.model.loss), losses
+        extra["loss_bev_seg"] = bev_segmentation_loss(outputs["bev_seg_logits"], batch["instance"][:, 0] > 0,
+                                                      count_mean)  # fmt: skip
+    if run.model.kind == "dense":  # FIERY's learned weights for its own terms, the LossConfig's for the rest
+        terms = criterion(outputs, batch, count_mean)
+        total = criterion.total(terms, outputs["log_vars"])
+        if extra:
+            total = total + weighted_sum(extra, run.model.loss)
+        return total, {**terms, **extra}
+    targets = build_targets(batch, ds.grid)
+    terms = criterion(
+        outputs, targets, flow=batch["flow"][:, 1:], flow_mask=batch["flow_mask"][:, 1:], count_mean=count_mean
+    )
+    terms.update(extra)
+    return weighted_sum(terms, run.model.loss), terms
 
 
 def _to_float(v: Any) -> Any:
@@ -197,7 +215,7 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
     data_cfg: DatasetConfig = ds.config
     dev = ctx.device
     model = build_model(run.model, data_cfg).to(dev)
-    criterion = build_criterion(run.model.matcher, run.model.loss, num_classes=len(CLASSES)).to(dev)
+    criterion = build_training_criterion(run, ds.grid.resolution_m).to(dev)
     optimizer = torch.optim.AdamW(model.parameters(), lr=run.train.lr, weight_decay=run.train.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, run))
     step = 0
@@ -271,7 +289,7 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
     return last_val
 
 
-def validate_and_save(model: FipTR, val: SimBEVDataset, run: RunConfig, step: int, optimizer: torch.optim.Optimizer,
+def validate_and_save(model: nn.Module, val: SimBEVDataset, run: RunConfig, step: int, optimizer: torch.optim.Optimizer,
                       scheduler: torch.optim.lr_scheduler.LRScheduler, data_cfg: DatasetConfig,
                       ctx: distributed.Context, ckpt_path: Path, log: Any, amp: bool) -> dict[str, Any]:  # fmt: skip
     """Validation IoU/VPQ (all of val at the last step) into metrics.jsonl, then the checkpoint (rank 0)."""
@@ -327,7 +345,7 @@ def _scores(result: dict[str, Any]) -> dict[str, Any]:
     return {k: result[k] for k in ("iou_near", "iou_far", "vpq_near", "vpq_far", "samples")}
 
 
-def model_from_checkpoint(state: dict[str, Any], device: torch.device | str = "cpu") -> tuple[FipTR, RunConfig]:
+def model_from_checkpoint(state: dict[str, Any], device: torch.device | str = "cpu") -> tuple[nn.Module, RunConfig]:
     """The model of a checkpoint (eval mode) and its run config; ValueError if the weights do not fit the config."""
     run = from_dict(RunConfig, state["config"])
     model = build_model(run.model, from_dict(DatasetConfig, state["data_config"]))

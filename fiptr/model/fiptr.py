@@ -11,8 +11,10 @@ from torch import nn
 
 from fiptr.config import ModelConfig
 from fiptr.model.box_coder import encode_boxes
+from fiptr.model.conv_predictors import CNNFuturePredictor, RNNFuturePredictor
 from fiptr.model.decoder import InstanceMasksDecoder
 from fiptr.model.encoder import build_encoder
+from fiptr.model.inference import predict_instances
 from fiptr.model.predictor import FlowAwareBEVPredictor
 from simdata.config import CLASSES, DatasetConfig
 from simdata.geometry import BEVGrid
@@ -27,7 +29,7 @@ class FipTR(nn.Module):
         self,
         *,
         encoder: nn.Module,
-        predictor: FlowAwareBEVPredictor,
+        predictor: nn.Module,
         decoder: InstanceMasksDecoder,
         bev_stride: int = 1,
         bev_seg_channels: int = 0,
@@ -56,21 +58,42 @@ class FipTR(nn.Module):
             out["bev_seg_logits"] = self.bev_seg_head(bev)[:, 0]  # (B, H, W)
         return out
 
+    def instances(self, out: dict[str, Any], threshold: float = 0.3) -> torch.Tensor:
+        """Instance ids [B, T, H, W] of forward's outputs: no post-processing (fiptr.model.inference)."""
+        return predict_instances(out["pred_logits"].float(), out["pred_masks"].float(), threshold)
 
-def build_model(cfg: ModelConfig, data: DatasetConfig) -> FipTR:
+
+def build_predictor(cfg: ModelConfig, bev_hw: tuple[int, int], future_frames: int) -> nn.Module:
+    """The future predictor cfg.predictor.kind names; forward(F0 [B, C, H, W]) -> {"features", "flow"}."""
+    p = cfg.predictor
+    if p.kind == "cnn":
+        return CNNFuturePredictor(embed_dim=cfg.embed_dim, future_frames=future_frames)
+    if p.kind == "rnn":
+        return RNNFuturePredictor(embed_dim=cfg.embed_dim, future_frames=future_frames)
+    return FlowAwareBEVPredictor(
+        embed_dim=cfg.embed_dim, bev_hw=bev_hw, future_frames=future_frames, layers=p.layers, heads=p.heads,
+        points=p.points, ffn_dim=p.ffn_dim, use_flow=p.use_flow, share_flow_cnn=p.share_flow_cnn, dropout=p.dropout,
+    )  # fmt: skip
+
+
+def build_model(cfg: ModelConfig, data: DatasetConfig) -> nn.Module:
+    """FipTR, or with cfg.kind "dense" the dense baseline; both have forward(batch) and instances(outputs)."""
     grid = BEVGrid.from_config(data.grid)
     T_in, T_out = data.labels.past_frames, data.labels.future_frames
     image_hw = (data.camera.height_px, data.camera.width_px)
-    p, d, s = cfg.predictor, cfg.decoder, cfg.bev_stride
+    d, s = cfg.decoder, cfg.bev_stride
     if grid.H % s or grid.W % s:
         raise ValueError(f"bev_stride {s} must divide the {grid.H} x {grid.W} grid")
+    encoder = build_encoder(cfg, grid, image_hw, T_in)
+    predictor = build_predictor(cfg, (grid.H // s, grid.W // s), T_out)
+    if cfg.kind == "dense":
+        from fiptr.baselines.dense import DenseBaseline
+
+        return DenseBaseline(encoder=encoder, predictor=predictor, embed_dim=cfg.embed_dim, bev_stride=s,
+                             dense=cfg.dense)  # fmt: skip
     return FipTR(
-        encoder=build_encoder(cfg, grid, image_hw, T_in),
-        predictor=FlowAwareBEVPredictor(
-            embed_dim=cfg.embed_dim, bev_hw=(grid.H // s, grid.W // s), future_frames=T_out, layers=p.layers,
-            heads=p.heads, points=p.points, ffn_dim=p.ffn_dim, use_flow=p.use_flow, share_flow_cnn=p.share_flow_cnn,
-            dropout=p.dropout,
-        ),
+        encoder=encoder,
+        predictor=predictor,
         decoder=InstanceMasksDecoder(
             embed_dim=cfg.embed_dim, num_queries=d.queries, num_classes=len(CLASSES), frames=T_out + 1,
             layers=d.layers, heads=d.heads, points=d.points, ffn_dim=d.ffn_dim, dropout=d.dropout,

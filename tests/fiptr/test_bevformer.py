@@ -74,6 +74,41 @@ def test_spatial_cross_attention_averages_the_cameras_that_see_the_pillar_and_ig
     assert torch.allclose(other[0, 2:], out[0, 2:]) and not torch.allclose(other[0, :2], out[0, :2])
 
 
+def naive_sca(sca: SpatialCrossAttention, query, feats, uv, visible):
+    """Every camera samples for every query (the per-camera gathering left out)."""
+    B, L, C = query.shape
+    N, fh, fw = feats.shape[1], feats.shape[-2], feats.shape[-1]
+    M, Z, K = sca.heads, sca.heights, sca.points
+    offsets = sca.sampling_offsets(query).view(B, L, M, Z, K, 2) / torch.tensor([fw, fh])
+    weights = sca.attention_weights(query).view(B, L, M, Z * K).softmax(-1).view(B, L, M, Z, K)
+    values = sca.value_proj(feats.flatten(3).transpose(2, 3)).transpose(2, 3).reshape(B, N, M, C // M, fh, fw)
+    out = torch.zeros(B, L, C)
+    for b in range(B):
+        for q in range(L):
+            cams = [n for n in range(N) if visible[b, n, q].any()]
+            for n in cams:
+                for m in range(M):
+                    loc = uv[b, n, q][:, None, :] + offsets[b, q, m]  # (Z, K, 2)
+                    s = torch.nn.functional.grid_sample(values[b, n, m][None], (2 * loc - 1)[None],
+                                                        align_corners=False)[0]  # (C/M, Z, K)  # fmt: skip
+                    w = weights[b, q, m] * visible[b, n, q][:, None]
+                    out[b, q, m * (C // M) : (m + 1) * (C // M)] += (s * w).sum((1, 2)) / len(cams)
+    return sca.output_proj(out)
+
+
+def test_spatial_cross_attention_matches_a_naive_loop_over_cameras_and_queries():
+    torch.manual_seed(1)
+    B, C, N, L = 2, 8, 4, 12
+    sca = SpatialCrossAttention(embed_dim=C, heads=2, points=2, heights=3)
+    torch.nn.init.normal_(sca.sampling_offsets.weight, std=0.3)
+    torch.nn.init.normal_(sca.attention_weights.weight, std=0.3)
+    query, feats = torch.randn(B, L, C), torch.randn(B, N, C, 5, 7)
+    uv = torch.rand(B, N, L, 3, 2) * 1.2 - 0.1
+    visible = torch.rand(B, N, L, 3) < 0.3  # cameras see different numbers of queries; some queries none
+    with torch.no_grad():
+        assert torch.allclose(sca(query, feats, uv, visible), naive_sca(sca, query, feats, uv, visible), atol=1e-5)
+
+
 def test_previous_frame_is_aligned_into_the_current_one():
     grid = BEVGrid(-20.0, 20.0, -20.0, 20.0, 1.0)
     # poses in the present frame: frame t-1 at x = -5, frame t at x = -2 (the ego drove 3 m along +x)

@@ -34,6 +34,8 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
               only: tuple[str, ...] = ()) -> list[dict[str, Any]]:  # fmt: skip
     """Run (or resume) `suite`; return every run's record in suite order. With `only`, run just those entries
     (the reports still show every entry's finished runs)."""
+    if suite.name == "speed":
+        return run_speed_suite(preset=preset, out=Path(out), data=data, progress=progress, commit=commit)
     unknown = sorted(set(only) - {e.name for e in suite.entries})
     if unknown:
         raise ValueError(f"--only: suite {suite.name} has no entry {unknown[0]!r}; its entries: "
@@ -71,6 +73,60 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
             )
     write_reports(out, suite, records)
     return records
+
+
+def run_speed_suite(*, preset: str, out: Path, data: Path | None, progress: bool, commit: bool,
+                    rows: tuple[tuple[str, str, tuple[str, ...]], ...] | None = None, steps: int = 3,
+                    scenarios: tuple[str, ...] | None = None, frames: int = 20) -> list[dict[str, Any]]:  # fmt: skip
+    """The `speed` suite: benchmarks.model_speed's rows (FipTR and the dense baseline on both tracks; each in its
+    own process) and the generator's frames/s per scenario, one record each; resumes like the others."""
+    from benchmarks import generation_speed, model_speed
+    from simdata.config import SCENARIOS
+
+    out.mkdir(parents=True, exist_ok=True)
+    data = Path(data) if data is not None else ensure_dataset(out / "data", preset, progress)
+    jobs = [("model", r) for r in (rows or model_speed.ROWS)] + [("generator", s) for s in (scenarios or SCENARIOS)]
+    records: list[dict[str, Any]] = []
+    for kind, job in tqdm(jobs, desc="bench speed", unit="row", disable=not progress, dynamic_ncols=True):
+        name = job[0] if kind == "model" else f"generator {job}"
+        path = out / "runs" / name.replace(" ", "-").replace("(", "").replace(")", "") / RECORD
+        if path.exists():
+            records.append(_load(path))
+            continue
+        if kind == "model":
+            row, input_, overrides = job  # type: ignore[misc]
+            result = model_speed.measure_in_child(data, preset, input_, "bf16", overrides, steps)
+            record = {"entry": row, "kind": "model", "overrides": list(overrides), **result}
+        else:
+            record = {"entry": name, "kind": "generator", "scenario": job,
+                      **generation_speed.measure(preset, str(job), episodes=1, frames=frames)}  # fmt: skip
+        record = {"suite": "speed", "preset": preset, "machine": machine(), **record}
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(path, record)
+        records.append(record)
+        write_speed_report(out, records)
+        if commit:
+            git_commit(out, f"bench speed ({preset}): {name}")
+    write_speed_report(out, records)
+    return records
+
+
+def write_speed_report(out: Path, records: list[dict[str, Any]]) -> None:
+    from benchmarks.model_speed import table_header, table_row
+
+    write_json_atomic(out / "results.json", {"suite": "speed", "records": records})
+    models = [r for r in records if r["kind"] == "model"]
+    gens = [r for r in records if r["kind"] == "generator"]
+    lines = ["# Speed and memory", "", "`fiptr bench --suite speed`: one sample per forward pass for the latencies, "
+             "the preset's batch for training; bf16 autocast; each model row in its own process.", "",
+             *table_header(), *[table_row(r["entry"], r) for r in models], "",
+             "| generator scenario | simulate ms/frame | render ms/frame | write ms/frame | labels ms/sample | "
+             "frames/s/core |", "|---|---|---|---|---|---|",
+             *[f"| {r['scenario']} | {r['sim_ms']:.1f} | {r['render_ms']:.1f} | {r['write_ms']:.1f} | "
+               f"{r['labels_ms']:.1f} | {r['fps']:.0f} |" for r in gens]]  # fmt: skip
+    if records:
+        lines += ["", f"Machine: {records[-1].get('machine', '?')}."]
+    write_text_atomic(out / "RESULTS.md", "\n".join(lines) + "\n")
 
 
 def ensure_dataset(root: Path, preset: str, progress: bool) -> Path:
@@ -144,14 +200,23 @@ def score_reference(entry: Entry, data: Path) -> dict[str, Any]:
             "command": f"fiptr eval --predictor {entry.kind}", "metrics": metrics, "paper": entry.paper}  # fmt: skip
 
 
+def _values(record: dict[str, Any]) -> dict[str, float]:
+    """A record's table values: IoU / VPQ in percent, and with a box branch mAP (percent) and mAVE (m/s)."""
+    m = record["metrics"]
+    out = {k: 100 * m[k] for k in METRIC_KEYS}
+    if "detection" in m:
+        out["map"], out["mave"] = 100 * m["detection"]["map"], m["detection"]["mave"]
+    return out
+
+
 def summarise(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per entry (in suite order): mean and sample standard deviation over seeds of each metric, in percent."""
+    """Per entry (in suite order): mean and sample standard deviation over seeds of each value."""
     rows: dict[str, dict[str, Any]] = {}
     for r in records:
         row = rows.setdefault(r["entry"], {"entry": r["entry"], "track": r["track"], "paper": r.get("paper") or {},
-                                           "values": {k: [] for k in METRIC_KEYS}, "minutes": []})  # fmt: skip
-        for k in METRIC_KEYS:
-            row["values"][k].append(100 * r["metrics"][k])
+                                           "values": {}, "minutes": []})  # fmt: skip
+        for k, v in _values(r).items():
+            row["values"].setdefault(k, []).append(v)
         if "train_seconds" in r:
             row["minutes"].append(r["train_seconds"] / 60)
     out = []
@@ -164,22 +229,35 @@ def summarise(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def _cell(row: dict[str, Any], key: str, digits: int = 1) -> str:
+    if key not in row["mean"]:
+        return "–"
+    m, s = row["mean"][key], row["std"][key]
+    return f"{m:.{digits}f} ± {s:.{digits}f}" if row["runs"] > 1 else f"{m:.{digits}f}"
+
+
+def _paper(p: dict[str, float], *keys: str) -> str:
+    return " / ".join(str(p[k]) if k in p else "–" for k in keys) if p else "–"
+
+
 def write_reports(out: Path, suite: Suite, records: list[dict[str, Any]]) -> None:
     summary = summarise(records)
     write_json_atomic(out / "results.json", {"suite": suite.name, "title": suite.title, "summary": summary,
                                              "records": records})  # fmt: skip
+    det = suite.detection
+    head = "| entry | track | runs | IoU near | IoU far | VPQ near | VPQ far |" + (" mAP | mAVE m/s |" if det else "")
+    head += " train min | paper IoU n / f | paper VPQ n / f |" + (" paper mAP / mAVE |" if det else "")
     lines = [f"# {suite.title}", "", f"`fiptr bench --suite {suite.name}`; test split; mean ± std over seeds, "
-             "percent. The paper's columns are its nuScenes numbers, for orientation only.", "",
-             "| entry | track | runs | IoU near | IoU far | VPQ near | VPQ far | train min | paper IoU n / f | "
-             "paper VPQ n / f |", "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "percent. The paper's columns are its nuScenes numbers, for orientation only.", "", head,
+             "|" + "---|" * (head.count("|") - 1)]  # fmt: skip
     for row in summary:
-        m, s, p = row["mean"], row["std"], row["paper"]
-        cells = [f"{m[k]:.1f} ± {s[k]:.1f}" if row["runs"] > 1 else f"{m[k]:.1f}" for k in METRIC_KEYS]
+        cells = [_cell(row, k) for k in METRIC_KEYS] + ([_cell(row, "map"), _cell(row, "mave", 2)] if det else [])
         minutes = f"{statistics.fmean(row['minutes']):.1f}" if row["minutes"] else "–"
-        paper_iou = f"{p['iou_near']} / {p['iou_far']}" if p else "–"
-        paper_vpq = f"{p['vpq_near']} / {p['vpq_far']}" if p else "–"
+        p = row["paper"]
+        papers = [_paper(p, "iou_near", "iou_far"), _paper(p, "vpq_near", "vpq_far")]
+        papers += [_paper(p, "map", "mave")] if det else []
         lines.append(f"| {row['entry']} | {row['track']} | {row['runs']} | {' | '.join(cells)} | {minutes} | "
-                     f"{paper_iou} | {paper_vpq} |")  # fmt: skip
+                     f"{' | '.join(papers)} |")  # fmt: skip
     if records:
         lines += ["", f"Machine: {records[-1].get('machine', '?')}."]
     write_text_atomic(out / "RESULTS.md", "\n".join(lines) + "\n")

@@ -43,6 +43,7 @@ class Suite:
     entries: tuple[Entry, ...]
     seeds: int = 1  # seeds per trained entry
     steps: int | None = None  # None: the preset's train.steps
+    detection: bool = False  # the tables add the box branch's mAP and mAVE
 
 
 def _paper(iou_near: float, iou_far: float, vpq_near: float, vpq_far: float) -> dict[str, float]:
@@ -123,7 +124,19 @@ MATCHING = Suite(
         Entry("multi-frame-mask", overrides=("model.matcher.mode=multi",), paper=FIPTR_T),
     ),
 )
-ABLATIONS = (PREDICTOR, ENCODERS, SHARED, MATCHING)
+BRANCHES = Suite(
+    "branches",
+    "Box and mask branch (paper Table 6; its IoU is the near range's, its VPQ the far range's)",
+    (
+        Entry("without-box-branch", overrides=("model.matcher.cost_box=0", "model.loss.box=0"),
+              paper={"iou_near": 5.2, "vpq_far": 1.1}),  # fmt: skip
+        Entry("without-mask-branch", overrides=("model.matcher.mode=none", "model.loss.mask=0", "model.loss.dice=0"),
+              paper={"map": 24.6, "mave": 0.78}),  # fmt: skip
+        Entry("box-and-mask-branch", paper={"iou_near": 59.0, "vpq_far": 33.6, "map": 24.4, "mave": 0.51}),
+    ),
+    detection=True,
+)
+ABLATIONS = (PREDICTOR, ENCODERS, SHARED, MATCHING, BRANCHES)
 
 
 def tiny_suite() -> Suite:
@@ -143,4 +156,6 @@ def tiny_suite() -> Suite:
     return Suite("tiny", "Every suite's entries (a few steps each, tiny preset)", tuple(entries), seeds=1, steps=4)
 
 
-SUITES: dict[str, Suite] = {s.name: s for s in (MAIN, *ABLATIONS)} | {"tiny": tiny_suite()}
+# measured, not trained: benchmarks.bench.run_speed_suite runs benchmarks.model_speed's rows and the generator
+SPEED = Suite("speed", "Speed and memory", ())
+SUITES: dict[str, Suite] = {s.name: s for s in (MAIN, *ABLATIONS, SPEED)} | {"tiny": tiny_suite()}

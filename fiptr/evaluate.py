@@ -71,6 +71,9 @@ def evaluate_model(
     samples of) a SimBEVDataset, batched."""
     from torch.utils.data import DataLoader, Subset
 
+    from fiptr.detection import DetectionMetrics
+    from fiptr.model.inference import decode_detections
+    from simdata.config import CLASSES
     from simdata.dataset import collate
 
     was_training = model.training
@@ -80,11 +83,22 @@ def evaluate_model(
     # its own generator: iterating a DataLoader draws a seed, which must not come from the training RNG
     loader = DataLoader(subset, batch_size=batch_size, collate_fn=collate, generator=torch.Generator())
     metrics = RangeMetrics(dataset.grid)
+    detection = DetectionMetrics(len(CLASSES))
+    has_boxes = False
     for batch in tqdm(loader, desc="eval", unit="batch", disable=not progress, dynamic_ncols=True):
         batch = {k: [x.to(dev) for x in v] if isinstance(v, list) else v.to(dev) for k, v in batch.items()}
         with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=amp):
             out = model(batch)
         pred = model.instances(out, threshold)
         metrics.update(pred.cpu().numpy(), batch["instance"].cpu().numpy())
+        if "pred_boxes" in out:  # FipTR's box branch: every query is a detection
+            has_boxes = True
+            found = decode_detections(out["pred_logits"], out["pred_boxes"], dataset.grid)
+            for b, det in enumerate(found):
+                detection.update({k: det[k].cpu().numpy() for k in ("boxes", "scores", "labels")},
+                                 {"boxes": batch["boxes"][b].cpu().numpy(), "labels": batch["labels"][b].cpu().numpy()})  # fmt: skip
     model.train(was_training)
-    return metrics.compute()
+    result = metrics.compute()
+    if has_boxes:
+        result["detection"] = detection.compute()
+    return result

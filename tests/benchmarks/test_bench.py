@@ -26,7 +26,12 @@ def test_tiny_suite_runs_every_suites_entries_with_finite_numbers(data, tmp_path
     suite = SUITES["tiny"]
     names = {e.name for e in suite.entries}
     assert {"static", "constant-velocity", "fiptr-cameras", "fiptr-oracle-bev"} <= names
-    assert all(f"{s}/{e.name}" in names for s in ("predictor", "shared", "matching") for e in SUITES[s].entries)
+    ablations = ("predictor", "encoders", "shared", "matching", "branches")
+    assert {"dense-oracle-bev", "dense-cameras", "fiptr-bevformer"} <= names
+    # every ablation entry runs, under its own name or as the identical main-suite run
+    assert len(names) == 16 and all(any(n.endswith(e.name) for n in names) or not e.overrides or
+                                    e.name in ("fada", "multi-frame-mask", "bevdet4d-fada", "bevformer-fada")
+                                    for s in ablations for e in SUITES[s].entries)  # fmt: skip
     records = run_suite(suite, preset="tiny", out=tmp_path, data=data, steps=2, progress=False)
     assert [r["entry"] for r in records] == [e.name for e in suite.entries]
     for r in records:
@@ -39,6 +44,9 @@ def test_tiny_suite_runs_every_suites_entries_with_finite_numbers(data, tmp_path
     assert len(results["summary"]) == len(suite.entries)
     table = (tmp_path / "RESULTS.md").read_text()
     assert "| constant-velocity | true present | 1 |" in table and "| fiptr-cameras | cameras | 1 |" in table
+    fiptr = next(r for r in records if r["entry"] == "fiptr-oracle-bev")["metrics"]["detection"]
+    assert 0 <= fiptr["map"] <= 1 and math.isfinite(fiptr["mave"])  # the box branch's detection metrics
+    assert "detection" not in next(r for r in records if r["entry"] == "dense-oracle-bev")["metrics"]
     static = next(r for r in records if r["entry"] == "static")
     assert static["metrics"]["per_frame"]["0"]["iou_near"] == pytest.approx(1.0)  # the true present at t = 0
 
@@ -97,3 +105,19 @@ def test_training_seconds_add_up_the_sessions_of_a_resumed_run(tmp_path):
             {"step": 3, "elapsed_s": 2.0}, {"step": 4, "elapsed_s": 4.5}]  # fmt: skip
     (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     assert bench_module.training_seconds(tmp_path) == 9.0 + 4.5
+
+
+def test_speed_suite_measures_each_row_and_resumes(data, tmp_path, monkeypatch):
+    rows = (("fiptr", "oracle-bev", ()), ("dense (bevdet4d)", "cameras", ("model.kind=dense",)))
+    kw = {"preset": "tiny", "out": tmp_path, "data": data, "progress": False, "commit": False, "rows": rows,
+          "steps": 1, "scenarios": ("highway",), "frames": 8}  # fmt: skip
+    records = bench_module.run_speed_suite(**kw)
+    assert [r["entry"] for r in records] == ["fiptr", "dense (bevdet4d)", "generator highway"]
+    for r in records[:2]:
+        assert r["train_samples_per_s"] > 0 and r["params_M"] > 0 and r["gflops_per_sample"] > 0
+        assert all(math.isfinite(v) and v > 0 for v in r["latency_ms"].values())
+        assert 0 < r["fraction_of_matmul"] < 1 and r["peak_rss_MiB"] > 50
+    assert records[1]["model"] == "dense" and records[1]["input"] == "cameras" and records[2]["fps"] > 0
+    assert "| dense (bevdet4d) | cameras | bf16 |" in (tmp_path / "RESULTS.md").read_text()
+    monkeypatch.setattr("benchmarks.model_speed.measure_in_child", lambda *a, **k: pytest.fail("re-measured"))
+    assert bench_module.run_speed_suite(**kw) == records

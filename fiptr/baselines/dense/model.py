@@ -54,8 +54,10 @@ class DenseBaseline(nn.Module):
         encoded = self.encoder(batch)
         bev, s = encoded["bev"], self.bev_stride
         predicted = self.predictor(F.avg_pool2d(bev, s) if s > 1 else bev)
-        out = self.heads(predicted["features"])
-        out["pred_flow"] = predicted["flow"]
+        # heads in fp32 whatever the autocast: bf16 centerness has plateaus, each of which the NMS takes for a centre
+        with torch.autocast(bev.device.type, enabled=False):
+            out = self.heads(predicted["features"].float())
+        out["pred_flow"] = predicted["flow"].float()
         if s > 1:  # to the label grid; vectors in label cells
             for key, scale in (("seg_logits", 1), ("centerness", 1), ("offset", s), ("pred_flow", s)):
                 x = out[key]

@@ -72,6 +72,10 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
                 out, f"bench {suite.name} ({preset}): {entry.name}" + (f" seed {seed}" if seed is not None else "")
             )
     write_reports(out, suite, records)
+    from benchmarks.plots import write_qualitative
+
+    if write_qualitative(out, data, device=device) and commit:
+        git_commit(out, f"bench {suite.name} ({preset}): qualitative pictures")
     return records
 
 
@@ -258,6 +262,12 @@ def write_reports(out: Path, suite: Suite, records: list[dict[str, Any]]) -> Non
         papers += [_paper(p, "map", "mave")] if det else []
         lines.append(f"| {row['entry']} | {row['track']} | {row['runs']} | {' | '.join(cells)} | {minutes} | "
                      f"{' | '.join(papers)} |")  # fmt: skip
+    from benchmarks.plots import write_horizon_plot
+
+    if write_horizon_plot(out, records):
+        lines += ["", "![IoU and VPQ against the horizon](horizon.png)"]
+    lines += [f"![FipTR and the dense baseline, {t}](qualitative_{t}.png)" for t in ("oracle-bev", "cameras")
+              if (out / f"qualitative_{t}.png").exists()]  # fmt: skip
     if records:
         lines += ["", f"Machine: {records[-1].get('machine', '?')}."]
     write_text_atomic(out / "RESULTS.md", "\n".join(lines) + "\n")
@@ -275,6 +285,7 @@ def git_commit(out: Path, message: str) -> None:
     found = [
         out / "results.json",
         out / "RESULTS.md",
+        *out.glob("*.png"),
         *out.glob(f"runs/**/{RECORD}"),
         *out.glob("runs/**/metrics.jsonl"),
     ]

@@ -22,12 +22,19 @@ def prediction_strip(gt: np.ndarray, pred: np.ndarray, drivable: np.ndarray, siz
     """Top row ground truth, bottom row prediction, one column per frame: [2 size + bars, T size, 3] RGB.
 
     Colours follow the ids, so an instance that keeps its id keeps its colour along the row."""
+    return comparison_strip(gt, {"prediction": pred}, drivable, size_px)
+
+
+def comparison_strip(gt: np.ndarray, preds: dict[str, np.ndarray], drivable: np.ndarray,
+                     size_px: int = 200) -> np.ndarray:  # fmt: skip
+    """Ground truth, then one row per named prediction ([T, H, W] ids each), one column per frame."""
     rows = []
-    for name, maps in (("ground truth", gt), ("prediction", pred)):
+    for name, maps in (("ground truth", gt), *preds.items()):
         panels = []
         for t, m in enumerate(maps):
             panel = instance_panel(m, drivable, size_px)
             cv2.putText(panel, f"{name} t={t}", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
             panels.append(np.pad(panel, ((0, 0), (0, 2), (0, 0)), constant_values=255))
         rows.append(np.hstack(panels))
-    return np.vstack([rows[0], np.full((2, rows[0].shape[1], 3), 255, np.uint8), rows[1]])
+    bar = np.full((2, rows[0].shape[1], 3), 255, np.uint8)
+    return np.vstack([x for row in rows for x in (row, bar)][:-1])

@@ -327,9 +327,18 @@ def _leaf(d: dict[str, Any], dotted: str) -> Any:
     return d
 
 
+def _same_config(stored: Any, run: RunConfig) -> bool:
+    """A checkpoint's config is the run's if it reads back as it, fields added since with their defaults (so a
+    run written before a new config field resumes under the newer code)."""
+    try:
+        return from_dict(RunConfig, stored) == run
+    except (ValueError, TypeError):
+        return False
+
+
 def check_resumable(state: dict[str, Any], run: RunConfig, world_size: int, path: Path) -> None:
     """--resume continues only the run that wrote the checkpoint: same config, same number of ranks."""
-    if state.get("config") != to_dict(run):
+    if not _same_config(state.get("config"), run):
         theirs, ours = state.get("config") or {}, to_dict(run)
         shown = ", ".join(f"{k}: {_leaf(theirs, k)!r} there, {_leaf(ours, k)!r} here"
                           for k in differing_fields(theirs, ours)[:3])  # fmt: skip

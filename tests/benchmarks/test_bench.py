@@ -44,6 +44,9 @@ def test_tiny_suite_runs_every_suites_entries_with_finite_numbers(data, tmp_path
     assert len(results["summary"]) == len(suite.entries)
     table = (tmp_path / "RESULTS.md").read_text()
     assert "| constant-velocity | true present | 1 |" in table and "| fiptr-cameras | cameras | 1 |" in table
+    assert "![IoU and VPQ against the horizon](horizon.png)" in table and (tmp_path / "horizon.png").exists()
+    for track in ("oracle-bev", "cameras"):  # FipTR and the dense baseline on the same samples
+        assert (tmp_path / f"qualitative_{track}.png").exists()
     fiptr = next(r for r in records if r["entry"] == "fiptr-oracle-bev")["metrics"]["detection"]
     assert 0 <= fiptr["map"] <= 1 and math.isfinite(fiptr["mave"])  # the box branch's detection metrics
     assert "detection" not in next(r for r in records if r["entry"] == "dense-oracle-bev")["metrics"]

@@ -96,6 +96,19 @@ def test_resume_refuses_another_config(data, tmp_path):
         train(run_cfg(steps=4, val_every=2), data, tmp_path / "run", resume=True, progress=False)
 
 
+def test_resume_accepts_a_checkpoint_written_before_a_config_field_was_added(tmp_path):
+    from fiptr.train import check_resumable
+    from simdata.config import to_dict
+
+    run = run_cfg()
+    old = to_dict(run)
+    del old["model"]["dense"], old["model"]["predictor"]["kind"]  # fields added later, at their defaults
+    check_resumable({"config": old}, run, 1, tmp_path / "c.pt")
+    old["model"]["embed_dim"] = 7
+    with pytest.raises(ValueError, match="model.embed_dim: 7 there"):
+        check_resumable({"config": old}, run, 1, tmp_path / "c.pt")
+
+
 def test_schedule_warms_up_then_decays_to_the_floor():
     run = PRESETS["small"]
     t = run.train

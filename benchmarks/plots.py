@@ -1,0 +1,129 @@
+"""A suite's pictures: IoU and VPQ against the prediction horizon (DIR/horizon.png, from the records), and
+FipTR against the dense baseline and the ground truth on the same test samples (DIR/qualitative_TRACK.png,
+from the seed-0 checkpoints, where both were trained here).
+
+    python -m benchmarks.plots DIR --data data/small [--samples 3]
+
+Drawn with OpenCV, which the project has anyway.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from simdata.show import id_colours, write_png
+
+PANELS = (("iou_near", "IoU near"), ("iou_far", "IoU far"), ("vpq_near", "VPQ near"), ("vpq_far", "VPQ far"))
+
+
+def horizon_curves(records: list[dict[str, Any]]) -> dict[str, dict[str, list[float]]]:
+    """Per entry, per metric key: the mean over its runs of the per-frame value at t = 0..T-1, in percent."""
+    by_entry: dict[str, list[dict[str, Any]]] = {}
+    for r in records:
+        if "per_frame" in r.get("metrics", {}):
+            by_entry.setdefault(r["entry"], []).append(r["metrics"]["per_frame"])
+    curves: dict[str, dict[str, list[float]]] = {}
+    for entry, runs in by_entry.items():
+        frames = sorted(runs[0], key=int)
+        curves[entry] = {k: [100 * statistics.fmean(run[t][k] for run in runs) for t in frames] for k, _ in PANELS}
+    return curves
+
+
+def horizon_plot(curves: dict[str, dict[str, list[float]]], dt_s: float = 0.5, size: int = 260) -> np.ndarray:
+    """Four panels (IoU / VPQ, near / far) of value against time ahead, one line per entry, and a legend."""
+    colours = id_colours(len(curves))[1:]
+    pad_l, pad_b, pad_t = 34, 26, 22
+    panels = []
+    for key, title in PANELS:
+        img = np.full((size, size, 3), 255, np.uint8)
+        x0, x1, y0, y1 = pad_l, size - 8, pad_t, size - pad_b
+        cv2.rectangle(img, (x0, y0), (x1, y1), (200, 200, 200), 1)
+        for v in range(0, 101, 25):  # percent gridlines
+            y = int(y1 - (y1 - y0) * v / 100)
+            cv2.line(img, (x0, y), (x1, y), (230, 230, 230), 1)
+            cv2.putText(img, str(v), (4, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.33, (90, 90, 90), 1, cv2.LINE_AA)
+        n = max((len(c[key]) for c in curves.values()), default=1)
+        for t in range(n):
+            x = int(x0 + (x1 - x0) * t / max(n - 1, 1))
+            cv2.putText(img, f"{t * dt_s:g}", (x - 6, y1 + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.33, (90, 90, 90), 1)
+        for colour, c in zip(colours, curves.values()):
+            pts = [(int(x0 + (x1 - x0) * t / max(n - 1, 1)), int(y1 - (y1 - y0) * min(max(v, 0), 100) / 100))
+                   for t, v in enumerate(c[key])]  # fmt: skip
+            cv2.polylines(img, [np.array(pts, np.int32)], False, tuple(int(x) for x in colour), 2, cv2.LINE_AA)
+            for p in pts:
+                cv2.circle(img, p, 3, tuple(int(x) for x in colour), -1, cv2.LINE_AA)
+        cv2.putText(img, f"{title} (%) vs seconds ahead", (x0, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1,
+                    cv2.LINE_AA)  # fmt: skip
+        panels.append(img)
+    legend = np.full((18 * len(curves) + 8, 4 * size, 3), 255, np.uint8)
+    for i, (colour, name) in enumerate(zip(colours, curves)):
+        y = 16 + 18 * i
+        cv2.line(legend, (10, y - 4), (34, y - 4), tuple(int(x) for x in colour), 3)
+        cv2.putText(legend, name, (42, y), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.vstack([np.hstack(panels), legend])
+
+
+def write_horizon_plot(out: Path, records: list[dict[str, Any]]) -> Path | None:
+    curves = horizon_curves(records)
+    if not curves:
+        return None
+    write_png(out / "horizon.png", horizon_plot(curves))
+    return out / "horizon.png"
+
+
+def write_qualitative(out: Path, data: Path, samples: int = 3, device: str = "cpu") -> list[Path]:
+    """For each track with seed-0 checkpoints of both fiptr-TRACK and dense-TRACK under out/runs: their
+    predictions and the ground truth on `samples` evenly spaced test samples, stacked."""
+    import torch
+
+    from fiptr.pictures import comparison_strip
+    from fiptr.train import load_checkpoint, model_from_checkpoint
+    from simdata.dataset import SimBEVDataset, collate
+
+    written = []
+    for track in ("oracle-bev", "cameras"):
+        paths = {name: out / "runs" / f"{name}-{track}" / "seed0" / "checkpoint.pt" for name in ("fiptr", "dense")}
+        if not all(p.exists() for p in paths.values()):
+            continue
+        models = {name: model_from_checkpoint(load_checkpoint(p, device), device) for name, p in paths.items()}
+        ds = SimBEVDataset(data, "test", cameras=track == "cameras")
+        strips = []
+        for k in range(samples):
+            i = k * len(ds) // samples
+            batch = collate([ds[i]])
+            preds = {}
+            with torch.no_grad():
+                for name, (model, run) in models.items():
+                    preds[name] = model.instances(model(batch), run.model.mask_threshold)[0].cpu().numpy()
+            strips.append(comparison_strip(batch["instance"][0].numpy(), preds, batch["drivable"][0].numpy(), 160))
+        gap = np.full((10, strips[0].shape[1], 3), 255, np.uint8)
+        path = out / f"qualitative_{track}.png"
+        write_png(path, np.vstack([x for s in strips for x in (s, gap)][:-1]))
+        written.append(path)
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    import json
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("dir", type=Path, help="a suite's --out folder")
+    parser.add_argument("--data", type=Path, help="the dataset, for the qualitative pictures")
+    parser.add_argument("--samples", type=int, default=3)
+    args = parser.parse_args(argv)
+    records = json.loads((args.dir / "results.json").read_text())["records"]
+    for path in [write_horizon_plot(args.dir, records)] + (write_qualitative(args.dir, args.data, args.samples)
+                                                          if args.data else []):  # fmt: skip
+        if path:
+            print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -182,14 +182,18 @@ def train_and_score(entry: Entry, seed: int, *, preset: str, data: Path, run_dir
 
 
 def score_checkpoint(checkpoint: Path, data: Path, device: str) -> dict[str, Any]:
-    from fiptr.evaluate import evaluate_model
-    from fiptr.train import load_checkpoint, model_from_checkpoint
-    from simdata.dataset import SimBEVDataset
+    """The test-split metrics of a checkpoint, from `fiptr eval` in a child process: it reads the checkpoint
+    with the code that wrote it, even when this (long-running) suite process imported an older version."""
+    import json
 
-    model, run = model_from_checkpoint(load_checkpoint(checkpoint, device), device)
-    ds = SimBEVDataset(data, "test", cameras=run.model.encoder.input == "cameras")
-    return evaluate_model(model, ds, device=device, threshold=run.model.mask_threshold, amp=run.train.amp == "bf16",
-                          progress=False)  # fmt: skip
+    out = checkpoint.parent / "test.json"
+    cmd = [sys.executable, "-m", "fiptr", "eval", "--data", str(data), "--checkpoint", str(checkpoint), "--device",
+           device, "--pictures", "0", "--out", str(out), "--quiet"]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"scoring {checkpoint} failed (exit code {done.returncode}): {done.stderr[-1500:]}")
+    result = json.loads(out.read_text())
+    return {k: v for k, v in result.items() if k not in ("predictor", "data", "split")}
 
 
 def score_reference(entry: Entry, data: Path) -> dict[str, Any]:

@@ -81,7 +81,7 @@ def measure(run: RunConfig, data: Path, batch_size: int, steps: int) -> dict[str
     model.eval()
     one = collate([ds[0]])
     dense = run.model.kind == "dense"
-    second = model.heads if dense else model.decoder  # type: ignore[union-attr]
+    second: torch.nn.Module = getattr(model, "heads" if dense else "decoder")
     stages: dict[str, float] = {}
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
         enc = model.encoder(one)

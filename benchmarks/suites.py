@@ -72,8 +72,13 @@ MAIN = Suite(
         Entry("fiptr-cameras", track="cameras", steps_scale=2.0, paper=FIPTR_T),
         Entry("dense-cameras", track="cameras", overrides=DENSE, steps_scale=2.0, paper=BEVERSE_T),
         # the paper's lower block: FipTR-R50 with the BEVFormer encoder
-        Entry("fiptr-bevformer", track="cameras", overrides=BEVFORMER, steps_scale=2.0,
-              paper=_paper(57.6, 33.6, 50.1, 30.6)),  # fmt: skip
+        Entry(
+            "fiptr-bevformer",
+            track="cameras",
+            overrides=BEVFORMER,
+            steps_scale=2.0,
+            paper=_paper(57.6, 33.6, 50.1, 30.6),
+        ),  # fmt: skip
     ),
     seeds=3,
 )
@@ -91,13 +96,24 @@ ENCODERS = Suite(
     "encoders",
     "Vanilla and flow-aware deformable attention with each temporal BEV encoder (paper Table 3)",
     (
-        Entry("bevdet4d-da", track="cameras", overrides=VANILLA_DA, steps_scale=2.0,
-              paper=_paper(60.9, 40.4, 55.8, 36.9)),  # paper: FipTR-S  # fmt: skip
+        Entry(
+            "bevdet4d-da", track="cameras", overrides=VANILLA_DA, steps_scale=2.0, paper=_paper(60.9, 40.4, 55.8, 36.9)
+        ),  # paper: FipTR-S  # fmt: skip
         Entry("bevdet4d-fada", track="cameras", steps_scale=2.0, paper=_paper(61.7, 40.4, 56.1, 37.0)),
-        Entry("bevformer-da", track="cameras", overrides=BEVFORMER + VANILLA_DA, steps_scale=2.0,
-              paper=_paper(62.0, 40.8, 56.6, 37.6)),  # paper: FipTR-R101  # fmt: skip
-        Entry("bevformer-fada", track="cameras", overrides=BEVFORMER, steps_scale=2.0,
-              paper=_paper(62.9, 40.7, 57.2, 37.8)),
+        Entry(
+            "bevformer-da",
+            track="cameras",
+            overrides=BEVFORMER + VANILLA_DA,
+            steps_scale=2.0,
+            paper=_paper(62.0, 40.8, 56.6, 37.6),
+        ),  # paper: FipTR-R101  # fmt: skip
+        Entry(
+            "bevformer-fada",
+            track="cameras",
+            overrides=BEVFORMER,
+            steps_scale=2.0,
+            paper=_paper(62.9, 40.7, 57.2, 37.8),
+        ),
     ),
 )
 SHARED = Suite(
@@ -128,10 +144,16 @@ BRANCHES = Suite(
     "branches",
     "Box and mask branch (paper Table 6; its IoU is the near range's, its VPQ the far range's)",
     (
-        Entry("without-box-branch", overrides=("model.matcher.cost_box=0", "model.loss.box=0"),
-              paper={"iou_near": 5.2, "vpq_far": 1.1}),  # fmt: skip
-        Entry("without-mask-branch", overrides=("model.matcher.mode=none", "model.loss.mask=0", "model.loss.dice=0"),
-              paper={"map": 24.6, "mave": 0.78}),  # fmt: skip
+        Entry(
+            "without-box-branch",
+            overrides=("model.matcher.cost_box=0", "model.loss.box=0"),
+            paper={"iou_near": 5.2, "vpq_far": 1.1},
+        ),  # fmt: skip
+        Entry(
+            "without-mask-branch",
+            overrides=("model.matcher.mode=none", "model.loss.mask=0", "model.loss.dice=0"),
+            paper={"map": 24.6, "mave": 0.78},
+        ),  # fmt: skip
         Entry("box-and-mask-branch", paper={"iou_near": 59.0, "vpq_far": 33.6, "map": 24.4, "mave": 0.51}),
     ),
     detection=True,

@@ -57,24 +57,23 @@ class DetectionMetrics:
     def _match(self, c: int, threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Greedy matching of class c over all samples in decreasing score: tp [D] bool, scores [D], velocity
         errors [D] (NaN for false positives), in score order."""
-        entries = []  # (score, sample, pred index)
+        entries: list[tuple[float, int, int]] = []  # (score, sample, pred index)
         for s, (p, _) in enumerate(self.samples):
-            for i in np.nonzero(p["labels"] == c)[0]:
-                entries.append((float(p["scores"][i]), s, int(i)))
+            entries += [(float(p["scores"][i]), s, int(i)) for i in np.nonzero(p["labels"] == c)[0]]
         entries.sort(key=lambda e: -e[0])
         taken = [np.zeros(int((g["labels"] == c).sum()), dtype=bool) for _, g in self.samples]
         tp = np.zeros(len(entries), dtype=bool)
         err = np.full(len(entries), np.nan)
-        for k, (_, s, i) in enumerate(entries):
-            p, g = self.samples[s]
+        for k, (_, sample, i) in enumerate(entries):
+            p, g = self.samples[sample]
             gt_boxes = g["boxes"][g["labels"] == c]
             if len(gt_boxes) == 0:
                 continue
             dist = np.linalg.norm(gt_boxes[:, :2] - p["boxes"][i, :2], axis=-1)
-            dist[taken[s]] = np.inf
-            j = int(np.argmin(dist))
+            dist[taken[sample]] = np.inf
+            j = int(np.argmin(dist).item())
             if dist[j] < threshold:
-                taken[s][j] = True
+                taken[sample][j] = True
                 tp[k] = True
                 err[k] = float(np.linalg.norm(gt_boxes[j, 7:9] - p["boxes"][i, 7:9]))
         return tp, np.array([e[0] for e in entries]), err

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -11,6 +11,9 @@ from tqdm import tqdm
 
 from fiptr.metrics import InstanceMetrics
 from simdata.geometry import BEVGrid
+
+if TYPE_CHECKING:
+    from fiptr.model.fiptr import InstancePredictionModel
 
 RANGES_M = {"near": 30.0, "far": 100.0}
 
@@ -57,7 +60,7 @@ def evaluate(
 
 @torch.no_grad()
 def evaluate_model(
-    model: torch.nn.Module,
+    model: InstancePredictionModel,
     dataset: Any,
     *,
     device: torch.device | str = "cpu",
@@ -95,8 +98,8 @@ def evaluate_model(
             has_boxes = True
             found = decode_detections(out["pred_logits"], out["pred_boxes"], dataset.grid)
             for b, det in enumerate(found):
-                detection.update({k: det[k].cpu().numpy() for k in ("boxes", "scores", "labels")},
-                                 {"boxes": batch["boxes"][b].cpu().numpy(), "labels": batch["labels"][b].cpu().numpy()})  # fmt: skip
+                gt = {"boxes": batch["boxes"][b].cpu().numpy(), "labels": batch["labels"][b].cpu().numpy()}
+                detection.update({k: det[k].cpu().numpy() for k in ("boxes", "scores", "labels")}, gt)
     model.train(was_training)
     result = metrics.compute()
     if has_boxes:

@@ -28,7 +28,7 @@ from tqdm import tqdm
 from fiptr import distributed
 from fiptr.config import RunConfig
 from fiptr.evaluate import evaluate_model
-from fiptr.model.fiptr import build_model, build_targets
+from fiptr.model.fiptr import InstancePredictionModel, build_model, build_targets
 from fiptr.model.losses import bev_segmentation_loss, build_criterion, weighted_sum
 from simdata.config import CLASSES, DatasetConfig, differing_fields, from_dict, to_dict
 from simdata.dataset import SimBEVDataset, collate
@@ -130,8 +130,10 @@ def compute_losses(
         extra["loss_bev_seg"] = bev_segmentation_loss(outputs["bev_seg_logits"], batch["instance"][:, 0] > 0,
                                                       count_mean)  # fmt: skip
     if run.model.kind == "dense":  # FIERY's learned weights for its own terms, the LossConfig's for the rest
+        from fiptr.baselines.dense import DenseCriterion
+
         terms = criterion(outputs, batch, count_mean)
-        total = criterion.total(terms, outputs["log_vars"])
+        total = DenseCriterion.total(terms, outputs["log_vars"])
         if extra:
             total = total + weighted_sum(extra, run.model.loss)
         return total, {**terms, **extra}
@@ -289,7 +291,7 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
     return last_val
 
 
-def validate_and_save(model: nn.Module, val: SimBEVDataset, run: RunConfig, step: int, optimizer: torch.optim.Optimizer,
+def validate_and_save(model: InstancePredictionModel, val: SimBEVDataset, run: RunConfig, step: int, optimizer: torch.optim.Optimizer,
                       scheduler: torch.optim.lr_scheduler.LRScheduler, data_cfg: DatasetConfig,
                       ctx: distributed.Context, ckpt_path: Path, log: Any, amp: bool) -> dict[str, Any]:  # fmt: skip
     """Validation IoU/VPQ (all of val at the last step) into metrics.jsonl, then the checkpoint (rank 0)."""
@@ -354,7 +356,9 @@ def _scores(result: dict[str, Any]) -> dict[str, Any]:
     return {k: result[k] for k in ("iou_near", "iou_far", "vpq_near", "vpq_far", "samples")}
 
 
-def model_from_checkpoint(state: dict[str, Any], device: torch.device | str = "cpu") -> tuple[nn.Module, RunConfig]:
+def model_from_checkpoint(
+    state: dict[str, Any], device: torch.device | str = "cpu"
+) -> tuple[InstancePredictionModel, RunConfig]:
     """The model of a checkpoint (eval mode) and its run config; ValueError if the weights do not fit the config."""
     run = from_dict(RunConfig, state["config"])
     model = build_model(run.model, from_dict(DatasetConfig, state["data_config"]))

@@ -20,7 +20,19 @@ from simdata.config import CLASSES, DatasetConfig
 from simdata.geometry import BEVGrid
 
 
-class FipTR(nn.Module):
+class InstancePredictionModel(nn.Module):
+    """What build_model returns (FipTR or the dense baseline): forward(batch) -> outputs, and instances(outputs,
+    threshold) -> instance ids [B, T, H, W] int64, consistent over time."""
+
+    encoder: nn.Module
+    predictor: nn.Module
+    bev_stride: int
+
+    def instances(self, out: dict[str, Any], threshold: float = 0.3) -> torch.Tensor:
+        raise NotImplementedError
+
+
+class FipTR(InstancePredictionModel):
     """forward(batch) -> the decoder's outputs (see InstanceMasksDecoder) plus
     pred_flow [B, T_out, 2, H, W] (backward flow of t = 1..T_out, cells), for the camera track
     depth_logits [B, T_in, N, D, h', w'], and with a bev_seg head bev_seg_logits [B, H, W] (t = 0 occupancy)."""
@@ -76,7 +88,7 @@ def build_predictor(cfg: ModelConfig, bev_hw: tuple[int, int], future_frames: in
     )  # fmt: skip
 
 
-def build_model(cfg: ModelConfig, data: DatasetConfig) -> nn.Module:
+def build_model(cfg: ModelConfig, data: DatasetConfig) -> InstancePredictionModel:
     """FipTR, or with cfg.kind "dense" the dense baseline; both have forward(batch) and instances(outputs)."""
     grid = BEVGrid.from_config(data.grid)
     T_in, T_out = data.labels.past_frames, data.labels.future_frames

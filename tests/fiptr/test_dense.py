@@ -99,9 +99,9 @@ def dataset(tmp_path_factory):
 
 def dense_run(predictor="cnn"):
     run = PRESETS["tiny"]
-    model = dataclasses.replace(run.model, kind="dense", predictor=dataclasses.replace(run.model.predictor, kind=predictor),
-                                encoder=dataclasses.replace(run.model.encoder, input="oracle-bev"),
-                                bev_stride=2)  # fmt: skip
+    predictor_cfg = dataclasses.replace(run.model.predictor, kind=predictor)
+    encoder = dataclasses.replace(run.model.encoder, input="oracle-bev")
+    model = dataclasses.replace(run.model, kind="dense", predictor=predictor_cfg, encoder=encoder, bev_stride=2)
     return dataclasses.replace(run, model=model)
 
 

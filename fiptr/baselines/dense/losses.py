@@ -29,7 +29,9 @@ def dense_targets(instance: Tensor, sigma_cells: float) -> dict[str, Tensor]:
     sums = torch.zeros(B, T, K, 2, device=instance.device).scatter_add_(
         2, ids[..., None].expand(-1, -1, -1, 2), xy.expand(B, T, -1, 2).contiguous()
     )
-    counts = torch.zeros(B, T, K, device=instance.device).scatter_add_(2, ids, torch.ones_like(ids, dtype=torch.float32))
+    counts = torch.zeros(B, T, K, device=instance.device).scatter_add_(
+        2, ids, torch.ones_like(ids, dtype=torch.float32)
+    )
     present = counts > 0
     present[..., 0] = False  # background has no centre
     centres = torch.where(present[..., None], sums / counts.clamp_min(1)[..., None], torch.zeros_like(sums))
@@ -70,4 +72,6 @@ class DenseCriterion(nn.Module):
     @staticmethod
     def total(losses: dict[str, Tensor], log_vars: Tensor) -> Tensor:
         """FIERY's uncertainty weighting of the TERMS, log_vars [len(TERMS)] being the s_i."""
-        return torch.stack([torch.exp(-log_vars[i]) * losses[k] / 2 + log_vars[i] / 2 for i, k in enumerate(TERMS)]).sum()
+        return torch.stack(
+            [torch.exp(-log_vars[i]) * losses[k] / 2 + log_vars[i] / 2 for i, k in enumerate(TERMS)]
+        ).sum()

@@ -9,9 +9,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from fiptr.config import DenseConfig
 from fiptr.baselines.dense.losses import TERMS
 from fiptr.baselines.dense.postprocess import predict_dense_instances
+from fiptr.config import DenseConfig
+from fiptr.model.fiptr import InstancePredictionModel
 
 
 class DenseHeads(nn.Module):
@@ -38,7 +39,7 @@ class DenseHeads(nn.Module):
         }
 
 
-class DenseBaseline(nn.Module):
+class DenseBaseline(InstancePredictionModel):
     """forward(batch) -> seg_logits [B, T, H, W], centerness [B, T, H, W], offset [B, T, 2, H, W] (cells),
     pred_flow [B, T_out, 2, H, W] (backward flow of t = 1..T_out, cells), log_vars [4] (the loss weights' s_i),
     and for the camera track depth_logits; T = T_out + 1 frames, on the label grid."""
@@ -69,6 +70,6 @@ class DenseBaseline(nn.Module):
         out["log_vars"] = self.log_vars * 1  # through forward, so DDP sees the parameter used
         return out
 
-    def instances(self, out: dict[str, Tensor], threshold: float | None = None) -> Tensor:
+    def instances(self, out: dict[str, Any], threshold: float = 0.3) -> Tensor:
         """Instance ids [B, T, H, W] by post-processing (`threshold` is FipTR's; the dense model uses p > 0.5)."""
         return predict_dense_instances(out, self.dense)

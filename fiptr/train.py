@@ -291,9 +291,10 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
     return last_val
 
 
-def validate_and_save(model: InstancePredictionModel, val: SimBEVDataset, run: RunConfig, step: int, optimizer: torch.optim.Optimizer,
-                      scheduler: torch.optim.lr_scheduler.LRScheduler, data_cfg: DatasetConfig,
-                      ctx: distributed.Context, ckpt_path: Path, log: Any, amp: bool) -> dict[str, Any]:  # fmt: skip
+def validate_and_save(model: InstancePredictionModel, val: SimBEVDataset, run: RunConfig, step: int,
+                      optimizer: torch.optim.Optimizer, scheduler: torch.optim.lr_scheduler.LRScheduler,
+                      data_cfg: DatasetConfig, ctx: distributed.Context, ckpt_path: Path, log: Any,
+                      amp: bool) -> dict[str, Any]:  # fmt: skip
     """Validation IoU/VPQ (all of val at the last step) into metrics.jsonl, then the checkpoint (rank 0)."""
     limit = None if step == run.train.steps else run.train.val_samples
     result = evaluate_model(model, val, device=ctx.device, threshold=run.model.mask_threshold, limit=limit, amp=amp,

@@ -128,6 +128,7 @@ class DenseConfig:
 
     centre_sigma_m: float = 1.5  # the centerness Gaussian's sigma (FIERY: 3 cells of 0.5 m)
     seg_pos_weight: float = 2.0  # vehicle cells weigh twice background in the segmentation loss (FIERY)
+    seg_top_k_ratio: float = 0.25  # the segmentation loss averages the hardest quarter of each frame's cells (FIERY)
     centre_threshold: float = 0.1  # post-processing: centres are local maxima of centerness above this
     nms_kernel: int = 3  # cells, the max-pool window of the centre NMS
     max_centres: int = 100

@@ -100,7 +100,9 @@ def build_training_criterion(run: RunConfig, resolution_m: float) -> nn.Module:
     if m.kind == "dense":
         from fiptr.baselines.dense import DenseCriterion
 
-        return DenseCriterion(sigma_cells=m.dense.centre_sigma_m / resolution_m, seg_pos_weight=m.dense.seg_pos_weight)
+        d = m.dense
+        return DenseCriterion(sigma_cells=d.centre_sigma_m / resolution_m, seg_pos_weight=d.seg_pos_weight,
+                              top_k_ratio=d.seg_top_k_ratio)  # fmt: skip
     return build_criterion(m.matcher, m.loss, num_classes=len(CLASSES))
 
 

@@ -46,12 +46,14 @@ def dense_targets(instance: Tensor, sigma_cells: float) -> dict[str, Tensor]:
 
 
 class DenseCriterion(nn.Module):
-    """forward(outputs, batch) -> the unweighted terms: weighted BCE segmentation, L2 centerness (all cells),
-    L1 offset (instance cells), and the FipTR flow term (SetCriterion.loss_flow) on t = 1..T_out."""
+    """forward(outputs, batch) -> the unweighted terms: weighted BCE segmentation over the hardest top_k_ratio of
+    each frame's cells (FIERY's top-k), L2 centerness (summed over all
+    cells, divided by the instance cells), L1 offset (instance cells), and the FipTR flow term
+    (SetCriterion.loss_flow) on t = 1..T_out."""
 
-    def __init__(self, *, sigma_cells: float, seg_pos_weight: float) -> None:
+    def __init__(self, *, sigma_cells: float, seg_pos_weight: float, top_k_ratio: float = 0.25) -> None:
         super().__init__()
-        self.sigma_cells, self.seg_pos_weight = sigma_cells, seg_pos_weight
+        self.sigma_cells, self.seg_pos_weight, self.top_k_ratio = sigma_cells, seg_pos_weight, top_k_ratio
 
     def forward(self, outputs: dict[str, Tensor], batch: dict[str, Tensor],
                 count_mean: CountMean | None = None) -> dict[str, Tensor]:  # fmt: skip
@@ -60,10 +62,16 @@ class DenseCriterion(nn.Module):
         fg = (instance > 0).float()
         weight = 1 + (self.seg_pos_weight - 1) * fg
         reduce = count_mean or _identity
-        cells = reduce(torch.tensor(float(fg.numel()), device=fg.device))
-        seg = (F.binary_cross_entropy_with_logits(outputs["seg_logits"], fg, reduction="none") * weight).sum() / cells
-        centerness = (outputs["centerness"] - tgt["centerness"]).square().sum() / cells
+        # FIERY's top-k: only the hardest top_k_ratio of each frame's cells count (vehicles cover ~1 % of them)
+        per_cell = F.binary_cross_entropy_with_logits(outputs["seg_logits"], fg, reduction="none") * weight
+        k = max(1, round(self.top_k_ratio * per_cell[0, 0].numel()))
+        seg = per_cell.flatten(2).topk(k, dim=-1).values.mean()
         m = tgt["offset_mask"][:, :, None].float()  # (B, T, 1, H, W)
+        # L2 over every cell, but normalised by the instance cells: over all cells (~1 % of them vehicles) the
+        # term is ~100x smaller, and in a short budget FIERY's learned weights cannot make that up (their s_i
+        # move by lr per step): the head then stays below the centre threshold and no instance is found
+        instance_cells = reduce(m.sum()).clamp_min(1.0)
+        centerness = (outputs["centerness"] - tgt["centerness"]).square().sum() / instance_cells
         on = reduce(2 * m.sum()).clamp_min(1.0)  # both channels of every instance cell
         offset = ((outputs["offset"] - tgt["offset"]).abs() * m).sum() / on
         flow = SetCriterion.loss_flow(outputs["pred_flow"], batch["flow"][:, 1:], batch["flow_mask"][:, 1:], count_mean)

@@ -71,10 +71,11 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
             git_commit(
                 out, f"bench {suite.name} ({preset}): {entry.name}" + (f" seed {seed}" if seed is not None else "")
             )
-    write_reports(out, suite, records)
     from benchmarks.plots import write_qualitative
 
-    if write_qualitative(out, data, device=device) and commit:
+    pictures = write_qualitative(out, data, device=device)
+    write_reports(out, suite, records)  # after the pictures, which it links
+    if pictures and commit:
         git_commit(out, f"bench {suite.name} ({preset}): qualitative pictures")
     return records
 

@@ -96,12 +96,14 @@ def write_qualitative(out: Path, data: Path, samples: int = 3, device: str = "cp
         strips = []
         for k in range(samples):
             i = k * len(ds) // samples
-            batch = collate([ds[i]])
+            batch = {k: [x.to(device) for x in v] if isinstance(v, list) else v.to(device)
+                     for k, v in collate([ds[i]]).items()}  # fmt: skip
             preds = {}
             with torch.no_grad():
                 for name, (model, run) in models.items():
                     preds[name] = model.instances(model(batch), run.model.mask_threshold)[0].cpu().numpy()
-            strips.append(comparison_strip(batch["instance"][0].numpy(), preds, batch["drivable"][0].numpy(), 160))
+            gt, drivable = batch["instance"][0].cpu().numpy(), batch["drivable"][0].cpu().numpy()
+            strips.append(comparison_strip(gt, preds, drivable, 160))
         gap = np.full((10, strips[0].shape[1], 3), 255, np.uint8)
         path = out / f"qualitative_{track}.png"
         write_png(path, np.vstack([x for s in strips for x in (s, gap)][:-1]))

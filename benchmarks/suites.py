@@ -164,13 +164,13 @@ ABLATIONS = (PREDICTOR, ENCODERS, SHARED, MATCHING, BRANCHES)
 def tiny_suite() -> Suite:
     """Every suite's distinct entries (the same track and overrides run once), a few steps each: the end-to-end
     check the tests run."""
-    from fiptr.config import RunConfig
+    from fiptr.config import PRESETS
     from simdata.config import apply_overrides, to_dict
 
     entries, seen = [], []
     for suite in (MAIN, *ABLATIONS):
         for e in suite.entries:
-            key = (e.kind, e.track, to_dict(apply_overrides(RunConfig(), list(e.overrides))))
+            key = (e.kind, e.track, to_dict(apply_overrides(PRESETS["tiny"], list(e.overrides))))
             if key not in seen:
                 seen.append(key)
                 name = e.name if suite is MAIN else f"{suite.name}/{e.name}"

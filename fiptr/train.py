@@ -345,6 +345,10 @@ def check_resumable(state: dict[str, Any], run: RunConfig, world_size: int, path
     """--resume continues only the run that wrote the checkpoint: same config, same number of ranks."""
     if not _same_config(state.get("config"), run):
         theirs, ours = state.get("config") or {}, to_dict(run)
+        try:  # name the field that differs, not one added since (absent there)
+            theirs = to_dict(from_dict(RunConfig, theirs))
+        except (ValueError, TypeError):
+            pass
         shown = ", ".join(f"{k}: {_leaf(theirs, k)!r} there, {_leaf(ours, k)!r} here"
                           for k in differing_fields(theirs, ours)[:3])  # fmt: skip
         raise ValueError(f"--resume: {path} was trained with another config ({shown}); use a new --out")

@@ -29,8 +29,9 @@ def test_tiny_suite_runs_every_suites_entries_with_finite_numbers(data, tmp_path
     ablations = ("predictor", "encoders", "shared", "matching", "branches")
     assert {"dense-oracle-bev", "dense-cameras", "fiptr-bevformer"} <= names
     # every ablation entry runs, under its own name or as the identical main-suite run
-    assert len(names) == 16 and all(any(n.endswith(e.name) for n in names) or not e.overrides or
-                                    e.name in ("fada", "multi-frame-mask", "bevdet4d-fada", "bevformer-fada")
+    same_as_main = ("fada", "multi-frame-mask", "bevdet4d-fada", "bevformer-fada", "none-shared",
+                    "box-and-mask-branch")  # fmt: skip
+    assert len(names) == 18 and all(any(n.endswith(e.name) for n in names) or e.name in same_as_main
                                     for s in ablations for e in SUITES[s].entries)  # fmt: skip
     records = run_suite(suite, preset="tiny", out=tmp_path, data=data, steps=2, progress=False)
     assert [r["entry"] for r in records] == [e.name for e in suite.entries]

@@ -83,7 +83,7 @@ def write_qualitative(out: Path, data: Path, samples: int = 3, device: str = "cp
     import torch
 
     from fiptr.pictures import comparison_strip
-    from fiptr.train import load_checkpoint, model_from_checkpoint
+    from fiptr.train import load_checkpoint, model_from_checkpoint, to_device
     from simdata.dataset import SimBEVDataset, collate
 
     written = []
@@ -96,8 +96,7 @@ def write_qualitative(out: Path, data: Path, samples: int = 3, device: str = "cp
         strips = []
         for k in range(samples):
             i = k * len(ds) // samples
-            batch = {k: [x.to(device) for x in v] if isinstance(v, list) else v.to(device)
-                     for k, v in collate([ds[i]]).items()}  # fmt: skip
+            batch = to_device(collate([ds[i]]), torch.device(device))
             preds = {}
             with torch.no_grad():
                 for name, (model, run) in models.items():

@@ -152,13 +152,14 @@ def draw_predictions(model: Any, ds: Any, out: Path, count: int, device: str, th
     import torch
 
     from fiptr.pictures import prediction_strip
+    from fiptr.train import to_device
     from simdata.dataset import collate
     from simdata.show import write_png
 
     for k in range(count):
         i = k * len(ds) // max(count, 1)
         batch = collate([ds[i]])
-        batch = {key: [x.to(device) for x in v] if isinstance(v, list) else v.to(device) for key, v in batch.items()}
+        batch = to_device(batch, torch.device(device))
         with torch.no_grad():
             o = model(batch)
         pred = model.instances(o, threshold)[0].cpu().numpy()

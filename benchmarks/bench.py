@@ -5,7 +5,10 @@ DIR/runs/ENTRY/seedK/ holds a run (train.log, metrics.jsonl, checkpoint.pt) and,
 suite skips runs that have a record and resumes a run that has only a checkpoint, so a killed suite continues
 where it stopped. DIR/results.json and DIR/RESULTS.md are rewritten after every finished run. With
 `commit=True` (`--commit`) the records, training curves (metrics.jsonl) and reports are committed to git as they
-come, so a suite can span sessions and machines; checkpoints and logs are not committed.
+come, so a suite can span sessions and machines; checkpoints and logs are not committed. A run that some suite
+beside DIR (a folder of DIR's parent) has already finished with the same resolved config, seed, dataset and
+device (the default model is an entry of every ablation suite) is not trained again: its record is copied,
+with `reused_from` naming it.
 """
 
 from __future__ import annotations
@@ -60,7 +63,13 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
         run_dir.mkdir(parents=True, exist_ok=True)
         if entry.trained:
             assert seed is not None
-            record = train_and_score(entry, seed, preset=preset, data=data, run_dir=run_dir, device=device, steps=steps)
+            cmd = train_command(entry, seed, preset=preset, data=data, run_dir=run_dir, device=device, steps=steps)
+            same = find_identical_run(out.parent, cmd, preset=preset)
+            if same is not None:
+                record = reused_record(entry, *same, root=out.parent)
+            else:
+                record = train_and_score(entry, seed, preset=preset, data=data, run_dir=run_dir, device=device,
+                                         steps=steps)  # fmt: skip
         else:
             record = score_reference(entry, data)
         record = {"suite": suite.name, "preset": preset, "machine": machine(), **record}
@@ -158,6 +167,37 @@ def train_command(entry: Entry, seed: int, *, preset: str, data: Path, run_dir: 
     for kv in entry.overrides:
         cmd += ["--set", kv]
     return cmd
+
+
+def trained_config(cmd: list[str]) -> tuple[dict[str, Any], str, str]:
+    """What a `fiptr train` command line trains: its resolved config, dataset folder and device."""
+    from fiptr.cli import build_parser
+    from fiptr.config import resolve_run_config
+    from simdata.config import to_dict
+
+    args = build_parser()[0].parse_args(cmd[1:])
+    run = resolve_run_config(args.preset, input=args.input, encoder=args.encoder, steps=args.steps, sets=args.set)
+    return to_dict(run), str(Path(args.data).resolve()), args.device
+
+
+def find_identical_run(root: Path, cmd: list[str], *, preset: str) -> tuple[Path, dict[str, Any]] | None:
+    """A finished run of any suite under `root` (the suites' common parent) that trained exactly what `cmd`
+    would: the same resolved config, seed and step count included, on the same dataset and device. The default
+    model is an entry of every ablation suite; training is deterministic, so it is trained once."""
+    want = trained_config(cmd)
+    for path in sorted(root.glob(f"*/runs/**/{RECORD}")):
+        found = _load(path)
+        argv = shlex.split(found.get("command", ""))
+        if found.get("preset") == preset and argv[1:2] == ["train"] and trained_config(argv) == want:
+            return path, found
+    return None
+
+
+def reused_record(entry: Entry, path: Path, found: dict[str, Any], *, root: Path) -> dict[str, Any]:
+    """`found` (the record at `path`) under this entry's name, saying where it came from."""
+    kept = {k: v for k, v in found.items() if k not in ("suite", "preset", "machine")}
+    return {**kept, "entry": entry.name, "overrides": list(entry.overrides), "paper": entry.paper,
+            "reused_from": os.path.relpath(path.parent, root)}  # fmt: skip
 
 
 def train_and_score(entry: Entry, seed: int, *, preset: str, data: Path, run_dir: Path, device: str,
@@ -295,8 +335,19 @@ def git_commit(out: Path, message: str) -> None:
         *out.glob("runs/**/metrics.jsonl"),
     ]
     paths = [os.path.relpath(p, out) for p in found]
-    subprocess.run(["git", "-C", str(out), "add", "-f", "--", *paths], check=True)
-    subprocess.run(["git", "-C", str(out), "commit", "-q", "-m", message, "--", *paths], check=False)
+    _git(out, "add", "-f", "--", *paths)
+    _git(out, "commit", "-q", "-m", message, "--", *paths, check=False)
+
+
+def _git(where: Path, *args: str, check: bool = True, attempts: int = 30) -> None:
+    """Run git, waiting out another process's index.lock (two suites committing into one work tree)."""
+    for _ in range(attempts):
+        done = subprocess.run(["git", "-C", str(where), *args], capture_output=True, text=True)
+        if "index.lock" not in done.stderr:
+            break
+        time.sleep(2)
+    if check and done.returncode != 0:
+        raise RuntimeError(f"git {' '.join(args[:2])} in {where} failed: {done.stderr.strip()}")
 
 
 def training_seconds(run_dir: Path) -> float:

@@ -175,23 +175,14 @@ def format_scores(name: str, r: dict) -> str:
 
 
 def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    import dataclasses
-
     import torch
 
-    from fiptr.config import PRESETS as RUN_PRESETS
+    from fiptr.config import resolve_run_config
     from fiptr.train import CHECKPOINT, train
-    from simdata.config import apply_overrides
     from simdata.storage import DatasetError, read_manifest
 
     try:
-        run = RUN_PRESETS[args.preset]
-        model = dataclasses.replace(run.model, encoder=dataclasses.replace(run.model.encoder, input=args.input,
-                                                                           kind=args.encoder))  # fmt: skip
-        run = dataclasses.replace(run, model=model)
-        if args.steps is not None:
-            run = dataclasses.replace(run, train=dataclasses.replace(run.train, steps=args.steps))
-        run = apply_overrides(run, args.set)
+        run = resolve_run_config(args.preset, input=args.input, encoder=args.encoder, steps=args.steps, sets=args.set)
         read_manifest(args.data)
     except (ValueError, DatasetError) as e:
         fail(parser, str(e))
@@ -312,7 +303,13 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
     p = subs["bench"] = sub.add_parser("bench", help="run a benchmark suite: train, score, tables (resumable)")
     p.add_argument("--suite", choices=sorted(SUITES), default="main")
     p.add_argument("--preset", choices=sorted(PRESETS), default="small")
-    p.add_argument("--out", type=Path, required=True, help="suite folder; a killed suite resumes there")
+    p.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        help="suite folder; a killed suite resumes there, and a run that a suite folder beside it "
+        "finished with the same config is reused, not retrained",
+    )
     p.add_argument("--data", type=Path, help="dataset folder (default: OUT/data, generated if absent)")
     p.add_argument("--seeds", type=positive_int, help="seeds per trained entry (default: the suite's)")
     p.add_argument("--steps", type=positive_int, help="training steps per run (default: the suite's or preset's)")

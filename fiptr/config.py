@@ -7,6 +7,7 @@ the reason beside each.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 ENCODERS = ("bevdet4d", "bevformer")
@@ -249,3 +250,17 @@ PRESETS: dict[str, RunConfig] = {
         train=TrainConfig(steps=60000, batch_size=8, warmup_steps=500, val_every=5000, val_samples=500),
     ),
 }
+
+
+def resolve_run_config(preset: str, *, input: str, encoder: str = "bevdet4d", steps: int | None = None,
+                       sets: Sequence[str] = ()) -> RunConfig:  # fmt: skip
+    """The config `fiptr train --preset P --input I --encoder E [--steps N] [--set K=V ...]` trains: the
+    preset, then the flags, then the overrides in order (so `--set` wins)."""
+    from simdata.config import apply_overrides
+
+    run = PRESETS[preset]
+    encoder_cfg = dataclasses.replace(run.model.encoder, input=input, kind=encoder)
+    run = dataclasses.replace(run, model=dataclasses.replace(run.model, encoder=encoder_cfg))
+    if steps is not None:
+        run = dataclasses.replace(run, train=dataclasses.replace(run.train, steps=steps))
+    return apply_overrides(run, list(sets))

@@ -33,7 +33,8 @@ def test_tiny_suite_runs_every_suites_entries_with_finite_numbers(data, tmp_path
                     "box-and-mask-branch")  # fmt: skip
     assert len(names) == 18 and all(any(n.endswith(e.name) for n in names) or e.name in same_as_main
                                     for s in ablations for e in SUITES[s].entries)  # fmt: skip
-    records = run_suite(suite, preset="tiny", out=tmp_path, data=data, steps=2, progress=False)
+    out = tmp_path / "tiny"
+    records = run_suite(suite, preset="tiny", out=out, data=data, steps=2, progress=False)
     assert [r["entry"] for r in records] == [e.name for e in suite.entries]
     for r in records:
         assert all(math.isfinite(r["metrics"][k]) and 0 <= r["metrics"][k] <= 1 for k in bench_module.METRIC_KEYS)
@@ -41,13 +42,13 @@ def test_tiny_suite_runs_every_suites_entries_with_finite_numbers(data, tmp_path
     assert all(
         r["train_seconds"] > 0 and r["peak_rss_mib"] > 50 and "--set train.seed=0" in r["command"] for r in trained
     )
-    results = json.loads((tmp_path / "results.json").read_text())
+    results = json.loads((out / "results.json").read_text())
     assert len(results["summary"]) == len(suite.entries)
-    table = (tmp_path / "RESULTS.md").read_text()
+    table = (out / "RESULTS.md").read_text()
     assert "| constant-velocity | true present | 1 |" in table and "| fiptr-cameras | cameras | 1 |" in table
-    assert "![IoU and VPQ against the horizon](horizon.png)" in table and (tmp_path / "horizon.png").exists()
+    assert "![IoU and VPQ against the horizon](horizon.png)" in table and (out / "horizon.png").exists()
     for track in ("oracle-bev", "cameras"):  # FipTR and the dense baseline on the same samples
-        assert (tmp_path / f"qualitative_{track}.png").exists()
+        assert (out / f"qualitative_{track}.png").exists()
     fiptr = next(r for r in records if r["entry"] == "fiptr-oracle-bev")["metrics"]["detection"]
     assert 0 <= fiptr["map"] <= 1 and math.isfinite(fiptr["mave"])  # the box branch's detection metrics
     assert "detection" not in next(r for r in records if r["entry"] == "dense-oracle-bev")["metrics"]
@@ -67,21 +68,49 @@ def test_a_killed_suite_resumes_without_redoing_finished_runs(data, tmp_path, mo
 
     monkeypatch.setattr(bench_module, "score_checkpoint", killed_while_scoring_seed_1)
     with pytest.raises(KeyboardInterrupt):
-        run_suite(suite, preset="tiny", out=tmp_path, data=data, steps=2, progress=False)
-    runs = tmp_path / "runs" / "fiptr"
+        run_suite(suite, preset="tiny", out=tmp_path / "mini", data=data, steps=2, progress=False)
+    runs = tmp_path / "mini" / "runs" / "fiptr"
     assert (runs / "seed0" / "record.json").exists() and not (runs / "seed1" / "record.json").exists()
     finished = {p: p.read_bytes() for p in tmp_path.glob("runs/**/record.json")}
     monkeypatch.undo()
     trained = []
     real_train = bench_module.train_and_score
     monkeypatch.setattr(bench_module, "train_and_score", lambda *a, **k: (trained.append(a[1]), real_train(*a, **k))[1])
-    records = run_suite(suite, preset="tiny", out=tmp_path, data=data, steps=2, progress=False)
+    records = run_suite(suite, preset="tiny", out=tmp_path / "mini", data=data, steps=2, progress=False)
     assert trained == [1]  # static and seed 0 were not redone
     assert all(p.read_bytes() == b for p, b in finished.items())
     assert [(r["entry"], r["seed"]) for r in records] == [("static", None), ("fiptr", 0), ("fiptr", 1)]
     assert records[2]["resumed"] and not records[1]["resumed"]  # seed 1 continued from its checkpoint
     steps = [json.loads(line)["step"] for line in (runs / "seed1" / "metrics.jsonl").read_text().splitlines()]
     assert steps.count(2) == 2  # step 2 logged once (+ its validation), not retrained
+
+
+def test_a_run_another_suite_finished_with_the_same_config_is_reused_not_retrained(data, tmp_path, monkeypatch):
+    main_suite = Suite("main", "the default model", (Entry("fiptr-oracle-bev", track="oracle-bev"),))
+    first = run_suite(main_suite, preset="tiny", out=tmp_path / "main", data=data, steps=2, progress=False)[0]
+    ablation = Suite("predictor", "FADA or not", (
+        Entry("fada", track="oracle-bev", overrides=("model.predictor.use_flow=true",)),  # the default: same run
+        Entry("deformable-attention", track="oracle-bev", overrides=("model.predictor.use_flow=false",)),
+        Entry("fada-3-steps", track="oracle-bev", overrides=("train.steps=3",)),  # --set wins over --steps 2
+    ))  # fmt: skip
+    trained = []
+    real_train = bench_module.train_and_score
+    monkeypatch.setattr(
+        bench_module, "train_and_score", lambda *a, **k: (trained.append(a[0].name), real_train(*a, **k))[1]
+    )
+    fada, vanilla, longer = run_suite(ablation, preset="tiny", out=tmp_path / "predictor", data=data, steps=2,
+                                      progress=False)  # fmt: skip
+    assert trained == ["deformable-attention", "fada-3-steps"]
+    assert fada["metrics"] == first["metrics"] and fada["reused_from"] == "main/runs/fiptr-oracle-bev/seed0"
+    assert fada["entry"] == "fada" and fada["overrides"] == ["model.predictor.use_flow=true"]
+    assert "reused_from" not in vanilla and "reused_from" not in longer
+    runs = tmp_path / "predictor" / "runs"
+    assert (runs / "deformable-attention" / "seed0" / "checkpoint.pt").exists()
+    assert not (runs / "fada" / "seed0" / "checkpoint.pt").exists()
+    assert json.loads((runs / "fada" / "seed0" / "record.json").read_text()) == fada
+    other_data = bench_module.train_command(ablation.entries[0], 0, preset="tiny", data=tmp_path, run_dir=tmp_path,
+                                            device="cpu", steps=2)  # fmt: skip
+    assert bench_module.find_identical_run(tmp_path, other_data, preset="tiny") is None  # another dataset
 
 
 def test_bench_flags_are_checked(tmp_path, capsys):
@@ -125,3 +154,22 @@ def test_speed_suite_measures_each_row_and_resumes(data, tmp_path, monkeypatch):
     assert "| dense (bevdet4d) | cameras | bf16 |" in (tmp_path / "RESULTS.md").read_text()
     monkeypatch.setattr("benchmarks.model_speed.measure_in_child", lambda *a, **k: pytest.fail("re-measured"))
     assert bench_module.run_speed_suite(**kw) == records
+
+
+def test_a_commit_waits_out_another_suites_git_lock(tmp_path):
+    import subprocess
+    import threading
+
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    (tmp_path / "RESULTS.md").write_text("table\n")
+    lock = tmp_path / ".git" / "index.lock"
+    lock.write_text("")  # another suite is committing
+    threading.Timer(1.0, lock.unlink).start()
+    cfg = ["-c", "user.name=t", "-c", "user.email=t@t"]
+    bench_module._git(tmp_path, *cfg, "add", "RESULTS.md")
+    bench_module._git(tmp_path, *cfg, "commit", "-q", "-m", "first")
+    log = subprocess.run(["git", "-C", str(tmp_path), "log", "--format=%s"], capture_output=True, text=True)
+    assert log.stdout == "first\n" and not lock.exists()
+    lock.write_text("")
+    with pytest.raises(RuntimeError, match="index.lock"):  # a lock that stays names itself
+        bench_module._git(tmp_path, "add", "RESULTS.md", attempts=2)

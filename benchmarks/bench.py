@@ -34,9 +34,11 @@ RECORD = "record.json"
 
 def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None, device: str = "cpu",
               seeds: int | None = None, steps: int | None = None, progress: bool = True, commit: bool = False,
-              only: tuple[str, ...] = ()) -> list[dict[str, Any]]:  # fmt: skip
+              only: tuple[str, ...] = (), report_only: bool = False) -> list[dict[str, Any]]:  # fmt: skip
     """Run (or resume) `suite`; return every run's record in suite order. With `only`, run just those entries
-    (the reports still show every entry's finished runs)."""
+    (the reports still show every entry's finished runs); with `report_only`, none: the reports are rebuilt from
+    the finished runs (the qualitative pictures too when `data` is given), e.g. after a run of `--only` or
+    `--seeds` left them showing part of the suite."""
     if suite.name == "speed":
         return run_speed_suite(preset=preset, out=Path(out), data=data, progress=progress, commit=commit)
     unknown = sorted(set(only) - {e.name for e in suite.entries})
@@ -45,7 +47,10 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
                          f"{', '.join(e.name for e in suite.entries)}")  # fmt: skip
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    data = Path(data) if data is not None else ensure_dataset(out / "data", preset, progress)
+    if data is not None:
+        data = Path(data)
+    elif not report_only:
+        data = ensure_dataset(out / "data", preset, progress)
     seeds = seeds or suite.seeds
     steps = steps or suite.steps
     jobs = [(e, k) for e in suite.entries for k in (range(seeds) if e.trained else [None])]
@@ -58,8 +63,9 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
         if path.exists():
             records.append(_load(path))
             continue
-        if only and entry.name not in only:
+        if report_only or (only and entry.name not in only):
             continue
+        assert data is not None
         run_dir.mkdir(parents=True, exist_ok=True)
         if entry.trained:
             assert seed is not None
@@ -82,10 +88,10 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
             )
     from benchmarks.plots import write_qualitative
 
-    pictures = write_qualitative(out, data, device=device)
+    pictures = write_qualitative(out, data, device=device) if data is not None else []
     write_reports(out, suite, records)  # after the pictures, which it links
-    if pictures and commit:
-        git_commit(out, f"bench {suite.name} ({preset}): qualitative pictures")
+    if commit and (pictures or report_only):
+        git_commit(out, f"bench {suite.name} ({preset}): " + ("reports" if report_only else "qualitative pictures"))
     return records
 
 

@@ -217,7 +217,7 @@ def cmd_bench(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     try:
         records = run_suite(suite, preset=args.preset, out=args.out, data=args.data, device=args.device,
                             seeds=args.seeds, steps=args.steps, progress=not args.quiet,
-                            commit=args.commit, only=tuple(args.only))  # fmt: skip
+                            commit=args.commit, only=tuple(args.only), report_only=args.report)  # fmt: skip
     except (RuntimeError, ValueError, DatasetError) as e:
         print(f"fiptr bench: {e}", file=sys.stderr)
         return 1
@@ -316,6 +316,9 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
     p.add_argument("--commit", action="store_true", help="git-commit records and reports as runs finish")
     p.add_argument("--only", nargs="+", default=(), metavar="ENTRY", help="run only these entries of the suite")
+    p.add_argument(
+        "--report", action="store_true", help="run nothing: rebuild the reports from the finished runs (after --only)"
+    )
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_bench)
 

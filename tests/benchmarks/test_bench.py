@@ -71,7 +71,13 @@ def test_a_killed_suite_resumes_without_redoing_finished_runs(data, tmp_path, mo
         run_suite(suite, preset="tiny", out=tmp_path / "mini", data=data, steps=2, progress=False)
     runs = tmp_path / "mini" / "runs" / "fiptr"
     assert (runs / "seed0" / "record.json").exists() and not (runs / "seed1" / "record.json").exists()
-    finished = {p: p.read_bytes() for p in tmp_path.glob("runs/**/record.json")}
+    finished = {p: p.read_bytes() for p in tmp_path.glob("mini/runs/**/record.json")}
+    monkeypatch.undo()
+    monkeypatch.setattr(bench_module, "train_and_score", lambda *a, **k: pytest.fail("--report trained"))
+    (tmp_path / "mini" / "RESULTS.md").unlink()
+    reported = run_suite(suite, preset="tiny", out=tmp_path / "mini", progress=False, report_only=True)
+    assert [(r["entry"], r["seed"]) for r in reported] == [("static", None), ("fiptr", 0)]
+    assert "| fiptr | oracle-bev | 1 |" in (tmp_path / "mini" / "RESULTS.md").read_text()
     monkeypatch.undo()
     trained = []
     real_train = bench_module.train_and_score

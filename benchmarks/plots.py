@@ -17,8 +17,11 @@ from typing import Any
 import cv2
 import numpy as np
 
-from simdata.show import id_colours, write_png
+from simdata.show import write_png
 
+# matplotlib's tab10 (RGB): distinct on white, where golden-angle hues put the 6th line beside the 1st
+PALETTE = np.array([(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
+                    (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)], np.uint8)  # fmt: skip
 PANELS = (("iou_near", "IoU near"), ("iou_far", "IoU far"), ("vpq_near", "VPQ near"), ("vpq_far", "VPQ far"))
 
 
@@ -37,7 +40,7 @@ def horizon_curves(records: list[dict[str, Any]]) -> dict[str, dict[str, list[fl
 
 def horizon_plot(curves: dict[str, dict[str, list[float]]], dt_s: float = 0.5, size: int = 260) -> np.ndarray:
     """Four panels (IoU / VPQ, near / far) of value against time ahead, one line per entry, and a legend."""
-    colours = id_colours(len(curves))[1:]
+    colours = PALETTE[np.arange(len(curves)) % len(PALETTE)]
     pad_l, pad_b, pad_t = 34, 26, 22
     panels = []
     for key, title in PANELS:

@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-from benchmarks.plots import PANELS, horizon_curves, horizon_plot
-from simdata.show import id_colours
+from benchmarks.plots import PALETTE, PANELS, horizon_curves, horizon_plot
 
 
 def record(entry, values):
@@ -19,5 +18,14 @@ def test_curves_are_the_mean_over_runs_in_percent_and_the_plot_draws_each_entry(
     assert curves["a"]["vpq_far"] == pytest.approx([90.0, 40.0]) and curves["b"]["iou_near"] == pytest.approx([20, 10])
     img = horizon_plot(curves, size=200)
     assert img.shape[1] == 800 and img.dtype == np.uint8
-    for colour in id_colours(2)[1:]:
+    for colour in PALETTE[:2]:
         assert (img[:200] == colour).all(-1).sum() > 50  # each entry's line is in the panels
+
+
+def test_every_entry_of_a_long_suite_gets_a_line_of_its_own_colour():
+    curves = horizon_curves([record(f"e{i}", [0.1 * i, 0.05 * i]) for i in range(7)])  # the main suite's 7
+    img = horizon_plot(curves, size=200)
+    colours = PALETTE[:7].astype(int)
+    assert min(np.abs(a - b).sum() for i, a in enumerate(colours) for b in colours[i + 1 :]) > 60
+    for colour in colours:
+        assert (img[200:] == colour).all(-1).sum() > 20  # in the legend

@@ -194,7 +194,9 @@ def find_identical_run(root: Path, cmd: list[str], *, preset: str) -> tuple[Path
     for path in sorted(root.glob(f"*/runs/**/{RECORD}")):
         found = _load(path)
         argv = shlex.split(found.get("command", ""))
-        if found.get("preset") == preset and argv[1:2] == ["train"] and trained_config(argv) == want:
+        if "reused_from" in found or found.get("preset") != preset or argv[1:2] != ["train"]:
+            continue  # a copy (name the original), another preset's, or a reference predictor's
+        if trained_config(argv) == want:
             return path, found
     return None
 

@@ -104,19 +104,23 @@ def test_a_run_another_suite_finished_with_the_same_config_is_reused_not_retrain
     monkeypatch.setattr(
         bench_module, "train_and_score", lambda *a, **k: (trained.append(a[0].name), real_train(*a, **k))[1]
     )
-    fada, vanilla, longer = run_suite(ablation, preset="tiny", out=tmp_path / "predictor", data=data, steps=2,
+    fada, vanilla, longer = run_suite(ablation, preset="tiny", out=tmp_path / "ablation", data=data, steps=2,
                                       progress=False)  # fmt: skip
     assert trained == ["deformable-attention", "fada-3-steps"]
     assert fada["metrics"] == first["metrics"] and fada["reused_from"] == "main/runs/fiptr-oracle-bev/seed0"
     assert fada["entry"] == "fada" and fada["overrides"] == ["model.predictor.use_flow=true"]
     assert "reused_from" not in vanilla and "reused_from" not in longer
-    runs = tmp_path / "predictor" / "runs"
+    runs = tmp_path / "ablation" / "runs"
     assert (runs / "deformable-attention" / "seed0" / "checkpoint.pt").exists()
     assert not (runs / "fada" / "seed0" / "checkpoint.pt").exists()
     assert json.loads((runs / "fada" / "seed0" / "record.json").read_text()) == fada
     other_data = bench_module.train_command(ablation.entries[0], 0, preset="tiny", data=tmp_path, run_dir=tmp_path,
                                             device="cpu", steps=2)  # fmt: skip
     assert bench_module.find_identical_run(tmp_path, other_data, preset="tiny") is None  # another dataset
+    # ablation/runs/fada (a copy) sorts before main/: the new copy still names the original
+    again = run_suite(Suite("z", "copy", (ablation.entries[0],)), preset="tiny", out=tmp_path / "z", data=data,
+                      steps=2, progress=False)  # fmt: skip
+    assert again[0]["reused_from"] == "main/runs/fiptr-oracle-bev/seed0" and len(trained) == 2
 
 
 def test_bench_flags_are_checked(tmp_path, capsys):

@@ -304,7 +304,8 @@ def write_reports(out: Path, suite: Suite, records: list[dict[str, Any]]) -> Non
     det = suite.detection
     head = "| entry | track | runs | IoU near | IoU far | VPQ near | VPQ far |" + (" mAP | mAVE m/s |" if det else "")
     head += " train min | paper IoU n / f | paper VPQ n / f |" + (" paper mAP / mAVE |" if det else "")
-    lines = [f"# {suite.title}", "", f"`fiptr bench --suite {suite.name}`; test split; mean ± std over seeds, "
+    preset = f" --preset {records[0]['preset']}" if records and "preset" in records[0] else ""
+    lines = [f"# {suite.title}", "", f"`fiptr bench --suite {suite.name}{preset}`; test split; mean ± std over seeds, "
              "percent. The paper's columns are its nuScenes numbers, for orientation only.", "", head,
              "|" + "---|" * (head.count("|") - 1)]  # fmt: skip
     for row in summary:
@@ -315,6 +316,10 @@ def write_reports(out: Path, suite: Suite, records: list[dict[str, Any]]) -> Non
         papers += [_paper(p, "map", "mave")] if det else []
         lines.append(f"| {row['entry']} | {row['track']} | {row['runs']} | {' | '.join(cells)} | {minutes} | "
                      f"{' | '.join(papers)} |")  # fmt: skip
+    copies = sorted({(r["entry"], r["reused_from"]) for r in records if "reused_from" in r})
+    if copies:
+        lines += ["", "Not retrained, the same config as another suite's run: " +
+                  "; ".join(f"{e} is `{src}`" for e, src in copies) + "."]  # fmt: skip
     from benchmarks.plots import write_horizon_plot
 
     if write_horizon_plot(out, records):

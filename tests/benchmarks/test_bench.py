@@ -114,6 +114,7 @@ def test_a_run_another_suite_finished_with_the_same_config_is_reused_not_retrain
     assert (runs / "deformable-attention" / "seed0" / "checkpoint.pt").exists()
     assert not (runs / "fada" / "seed0" / "checkpoint.pt").exists()
     assert json.loads((runs / "fada" / "seed0" / "record.json").read_text()) == fada
+    assert "fada is `main/runs/fiptr-oracle-bev/seed0`" in (tmp_path / "ablation" / "RESULTS.md").read_text()
     other_data = bench_module.train_command(ablation.entries[0], 0, preset="tiny", data=tmp_path, run_dir=tmp_path,
                                             device="cpu", steps=2)  # fmt: skip
     assert bench_module.find_identical_run(tmp_path, other_data, preset="tiny") is None  # another dataset

@@ -39,8 +39,11 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
     (the reports still show every entry's finished runs); with `report_only`, none: the reports are rebuilt from
     the finished runs (the qualitative pictures too when `data` is given), e.g. after a run of `--only` or
     `--seeds` left them showing part of the suite."""
+    if report_only and not (Path(out) / "runs").is_dir():
+        raise ValueError(f"--report: {out} holds no suite runs (no {Path(out) / 'runs'})")
     if suite.name == "speed":
-        return run_speed_suite(preset=preset, out=Path(out), data=data, progress=progress, commit=commit)
+        return run_speed_suite(preset=preset, out=Path(out), data=data, progress=progress, commit=commit,
+                               report_only=report_only)  # fmt: skip
     unknown = sorted(set(only) - {e.name for e in suite.entries})
     if unknown:
         raise ValueError(f"--only: suite {suite.name} has no entry {unknown[0]!r}; its entries: "
@@ -61,7 +64,7 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
         path = run_dir / RECORD
         bar.set_postfix(run=f"{entry.name}" + (f" seed {seed}" if seed is not None else ""))
         if path.exists():
-            records.append(_load(path))
+            records.append(_refreshed(entry, path, root=out.parent))
             continue
         if report_only or (only and entry.name not in only):
             continue
@@ -97,14 +100,16 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
 
 def run_speed_suite(*, preset: str, out: Path, data: Path | None, progress: bool, commit: bool,
                     rows: tuple[tuple[str, str, tuple[str, ...]], ...] | None = None, steps: int = 3,
-                    scenarios: tuple[str, ...] | None = None, frames: int = 20) -> list[dict[str, Any]]:  # fmt: skip
+                    scenarios: tuple[str, ...] | None = None, frames: int = 20,
+                    report_only: bool = False) -> list[dict[str, Any]]:  # fmt: skip
     """The `speed` suite: benchmarks.model_speed's rows (FipTR and the dense baseline on both tracks; each in its
     own process) and the generator's frames/s per scenario, one record each; resumes like the others."""
     from benchmarks import generation_speed, model_speed
     from simdata.config import SCENARIOS
 
     out.mkdir(parents=True, exist_ok=True)
-    data = Path(data) if data is not None else ensure_dataset(out / "data", preset, progress)
+    if data is None and not report_only:
+        data = ensure_dataset(out / "data", preset, progress)
     jobs = [("model", r) for r in (rows or model_speed.ROWS)] + [("generator", s) for s in (scenarios or SCENARIOS)]
     records: list[dict[str, Any]] = []
     for kind, job in tqdm(jobs, desc="bench speed", unit="row", disable=not progress, dynamic_ncols=True):
@@ -113,6 +118,9 @@ def run_speed_suite(*, preset: str, out: Path, data: Path | None, progress: bool
         if path.exists():
             records.append(_load(path))
             continue
+        if report_only:
+            continue
+        assert data is not None
         if kind == "model":
             row, input_, overrides = job  # type: ignore[misc]
             result = model_speed.measure_in_child(data, preset, input_, "bf16", overrides, steps)
@@ -175,35 +183,55 @@ def train_command(entry: Entry, seed: int, *, preset: str, data: Path, run_dir: 
     return cmd
 
 
-def trained_config(cmd: list[str]) -> tuple[dict[str, Any], str, str]:
-    """What a `fiptr train` command line trains: its resolved config, dataset folder and device."""
+def resolved_run(cmd: list[str]) -> tuple[Any, Path, str]:
+    """What a `fiptr train` command line trains: its RunConfig, dataset folder and device."""
     from fiptr.cli import build_parser
     from fiptr.config import resolve_run_config
-    from simdata.config import to_dict
 
     args = build_parser()[0].parse_args(cmd[1:])
     run = resolve_run_config(args.preset, input=args.input, encoder=args.encoder, steps=args.steps, sets=args.set)
-    return to_dict(run), str(Path(args.data).resolve()), args.device
+    return run, Path(args.data), args.device
 
 
 def find_identical_run(root: Path, cmd: list[str], *, preset: str) -> tuple[Path, dict[str, Any]] | None:
     """A finished run of any suite under `root` (the suites' common parent) that trained exactly what `cmd`
-    would: the same resolved config, seed and step count included, on the same dataset and device. The default
-    model is an entry of every ablation suite; training is deterministic, so it is trained once."""
-    want = trained_config(cmd)
+    would: its record's config (the checkpoint's) reads back as the same RunConfig, seed and steps included, on a
+    dataset of the same digest and the same device. The default model is an entry of every ablation suite;
+    training is deterministic, so it is trained once. Records without that identity are never reused."""
+    from fiptr.train import same_config
+    from simdata.storage import dataset_digest, read_manifest
+
+    run, data, device = resolved_run(cmd)
+    digest = dataset_digest(read_manifest(data))
     for path in sorted(root.glob(f"*/runs/**/{RECORD}")):
         found = _load(path)
-        argv = shlex.split(found.get("command", ""))
-        if "reused_from" in found or found.get("preset") != preset or argv[1:2] != ["train"]:
-            continue  # a copy (name the original), another preset's, or a reference predictor's
-        if trained_config(argv) == want:
+        if "reused_from" in found or found.get("preset") != preset:
+            continue  # a copy (name the original) or another preset's
+        if (
+            found.get("data_digest") == digest
+            and found.get("device") == device
+            and same_config(found.get("config"), run)
+        ):
             return path, found
     return None
 
 
+def _refreshed(entry: Entry, path: Path, *, root: Path) -> dict[str, Any]:
+    """The record at `path`; a copy is first brought up to date with its source (rescored since, say)."""
+    record = _load(path)
+    source = root / record.get("reused_from", "") / RECORD
+    if "reused_from" in record and source.is_file():
+        fresh = {"suite": record["suite"], **reused_record(entry, source, _load(source), root=root)}
+        if fresh != record:
+            write_json_atomic(path, fresh)
+            record = fresh
+    return record
+
+
 def reused_record(entry: Entry, path: Path, found: dict[str, Any], *, root: Path) -> dict[str, Any]:
-    """`found` (the record at `path`) under this entry's name, saying where it came from."""
-    kept = {k: v for k, v in found.items() if k not in ("suite", "preset", "machine")}
+    """`found` (the record at `path`) under this entry's name, saying where it came from (its machine, times and
+    memory are the source's)."""
+    kept = {k: v for k, v in found.items() if k != "suite"}
     return {**kept, "entry": entry.name, "overrides": list(entry.overrides), "paper": entry.paper,
             "reused_from": os.path.relpath(path.parent, root)}  # fmt: skip
 
@@ -225,9 +253,19 @@ def train_and_score(entry: Entry, seed: int, *, preset: str, data: Path, run_dir
         raise RuntimeError(f"{' '.join(cmd)} failed with exit code {code}; see {run_dir / 'train.log'}")
     metrics = score_checkpoint(run_dir / CHECKPOINT, data, device)
     return {"entry": entry.name, "kind": entry.kind, "track": entry.track, "seed": seed,
-            "overrides": list(entry.overrides), "command": shlex.join(cmd), "resumed": resumed,
+            "overrides": list(entry.overrides), "command": shlex.join(cmd), **run_identity(run_dir, data, device),
+            "resumed": resumed,
             "train_seconds": training_seconds(run_dir) or seconds, "samples_per_s": _last_samples_per_s(run_dir),
             "peak_rss_mib": usage.ru_maxrss / 1024, "metrics": metrics, "paper": entry.paper}  # fmt: skip
+
+
+def run_identity(run_dir: Path, data: Path, device: str) -> dict[str, Any]:
+    """What a run trained, for reuse by other suites: its checkpoint's config, the dataset digest, the device."""
+    from fiptr.train import CHECKPOINT, load_checkpoint
+    from simdata.storage import dataset_digest, read_manifest
+
+    config = load_checkpoint(run_dir / CHECKPOINT)["config"]
+    return {"config": config, "data_digest": dataset_digest(read_manifest(data)), "device": device}
 
 
 def score_checkpoint(checkpoint: Path, data: Path, device: str) -> dict[str, Any]:
@@ -349,18 +387,21 @@ def git_commit(out: Path, message: str) -> None:
     ]
     paths = [os.path.relpath(p, out) for p in found]
     _git(out, "add", "-f", "--", *paths)
-    _git(out, "commit", "-q", "-m", message, "--", *paths, check=False)
+    done = _git(out, "commit", "-q", "-m", message, "--", *paths, check=False)
+    if done.returncode != 0 and "nothing to commit" not in done.stdout + done.stderr:
+        print(f"fiptr bench: warning: git commit in {out} failed: {done.stderr.strip()}", file=sys.stderr)
 
 
-def _git(where: Path, *args: str, check: bool = True, attempts: int = 30) -> None:
+def _git(where: Path, *args: str, check: bool = True, attempts: int = 30) -> subprocess.CompletedProcess[str]:
     """Run git, waiting out another process's index.lock (two suites committing into one work tree)."""
-    for _ in range(attempts):
+    for _ in range(max(attempts, 1)):
         done = subprocess.run(["git", "-C", str(where), *args], capture_output=True, text=True)
         if "index.lock" not in done.stderr:
             break
         time.sleep(2)
     if check and done.returncode != 0:
-        raise RuntimeError(f"git {' '.join(args[:2])} in {where} failed: {done.stderr.strip()}")
+        raise RuntimeError(f"git {' '.join(args)} in {where} failed: {done.stderr.strip()}")
+    return done
 
 
 def training_seconds(run_dir: Path) -> float:

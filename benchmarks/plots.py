@@ -80,6 +80,19 @@ def write_horizon_plot(out: Path, records: list[dict[str, Any]]) -> Path | None:
     return out / "horizon.png"
 
 
+def seed0_checkpoint(out: Path, entry: str) -> Path:
+    """The checkpoint of `entry`'s seed-0 run in the suite folder `out`, or of the run it was copied from."""
+    import json
+
+    run = out / "runs" / entry / "seed0"
+    record = run / "record.json"
+    if not (run / "checkpoint.pt").exists() and record.exists():
+        source = json.loads(record.read_text()).get("reused_from")
+        if source:
+            run = out.parent / source
+    return run / "checkpoint.pt"
+
+
 def write_qualitative(out: Path, data: Path, samples: int = 3, device: str = "cpu") -> list[Path]:
     """For each track with seed-0 checkpoints of both fiptr-TRACK and dense-TRACK under out/runs: their
     predictions and the ground truth on `samples` evenly spaced test samples, stacked."""
@@ -91,7 +104,7 @@ def write_qualitative(out: Path, data: Path, samples: int = 3, device: str = "cp
 
     written = []
     for track in ("oracle-bev", "cameras"):
-        paths = {name: out / "runs" / f"{name}-{track}" / "seed0" / "checkpoint.pt" for name in ("fiptr", "dense")}
+        paths = {name: seed0_checkpoint(out, f"{name}-{track}") for name in ("fiptr", "dense")}
         if not all(p.exists() for p in paths.values()):
             continue
         models = {name: model_from_checkpoint(load_checkpoint(p, device), device) for name, p in paths.items()}

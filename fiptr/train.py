@@ -332,7 +332,7 @@ def _leaf(d: dict[str, Any], dotted: str) -> Any:
     return d
 
 
-def _same_config(stored: Any, run: RunConfig) -> bool:
+def same_config(stored: Any, run: RunConfig) -> bool:
     """A checkpoint's config is the run's if it reads back as it, fields added since with their defaults (so a
     run written before a new config field resumes under the newer code)."""
     try:
@@ -343,7 +343,7 @@ def _same_config(stored: Any, run: RunConfig) -> bool:
 
 def check_resumable(state: dict[str, Any], run: RunConfig, world_size: int, path: Path) -> None:
     """--resume continues only the run that wrote the checkpoint: same config, same number of ranks."""
-    if not _same_config(state.get("config"), run):
+    if not same_config(state.get("config"), run):
         theirs, ours = state.get("config") or {}, to_dict(run)
         try:  # name the field that differs, not one added since (absent there)
             theirs = to_dict(from_dict(RunConfig, theirs))

@@ -85,6 +85,13 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
+def dataset_digest(manifest: dict[str, Any]) -> str:
+    """SHA-256 of what a dataset holds: each episode's file, split and shard checksum (not when or where it was
+    generated), so the same seed and config give the same digest on any machine."""
+    held = [(e["file"], e["split"], e["sha256"]) for e in manifest["episodes"]]
+    return hashlib.sha256(json.dumps(held).encode()).hexdigest()
+
+
 def read_manifest(root: Path) -> dict[str, Any]:
     """Load and validate DIR/manifest.json; raise DatasetError naming what is wrong."""
     path = Path(root) / MANIFEST

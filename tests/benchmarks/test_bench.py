@@ -8,9 +8,11 @@ import pytest
 
 import benchmarks.bench as bench_module
 from benchmarks.bench import run_suite
+from benchmarks.plots import seed0_checkpoint
 from benchmarks.suites import SUITES, Entry, Suite
 from fiptr.cli import main
 from simdata.config import PRESETS as DATA_PRESETS
+from simdata.storage import write_json_atomic
 
 
 @pytest.fixture(scope="module")
@@ -115,9 +117,19 @@ def test_a_run_another_suite_finished_with_the_same_config_is_reused_not_retrain
     assert not (runs / "fada" / "seed0" / "checkpoint.pt").exists()
     assert json.loads((runs / "fada" / "seed0" / "record.json").read_text()) == fada
     assert "fada is `main/runs/fiptr-oracle-bev/seed0`" in (tmp_path / "ablation" / "RESULTS.md").read_text()
-    other_data = bench_module.train_command(ablation.entries[0], 0, preset="tiny", data=tmp_path, run_dir=tmp_path,
-                                            device="cpu", steps=2)  # fmt: skip
-    assert bench_module.find_identical_run(tmp_path, other_data, preset="tiny") is None  # another dataset
+    assert first["config"]["train"]["steps"] == 2 and first["device"] == "cpu" and len(first["data_digest"]) == 64
+    cmd = bench_module.train_command(ablation.entries[0], 0, preset="tiny", data=data, run_dir=tmp_path,
+                                     device="cpu", steps=2)  # fmt: skip
+    source = tmp_path / "main" / "runs" / "fiptr-oracle-bev" / "seed0" / "record.json"
+    for field, value in (("data_digest", "0" * 64), ("device", "cuda"), ("config", None)):  # another dataset, ...
+        write_json_atomic(source, {**first, field: value})  # ... device, or a record from before configs were kept
+        assert bench_module.find_identical_run(tmp_path, cmd, preset="tiny") is None
+    write_json_atomic(source, {**first, "metrics": {**first["metrics"], "iou_near": 0.5}})  # rescored since
+    reported = run_suite(ablation, preset="tiny", out=tmp_path / "ablation", progress=False, report_only=True)
+    assert reported[0]["metrics"]["iou_near"] == 0.5  # the copy follows its source
+    assert json.loads((runs / "fada" / "seed0" / "record.json").read_text())["metrics"]["iou_near"] == 0.5
+    assert seed0_checkpoint(tmp_path / "ablation", "fada") == source.parent / "checkpoint.pt"  # for the pictures
+    write_json_atomic(source, first)
     # ablation/runs/fada (a copy) sorts before main/: the new copy still names the original
     again = run_suite(Suite("z", "copy", (ablation.entries[0],)), preset="tiny", out=tmp_path / "z", data=data,
                       steps=2, progress=False)  # fmt: skip
@@ -129,6 +141,8 @@ def test_bench_flags_are_checked(tmp_path, capsys):
         with pytest.raises(SystemExit) as e:
             main(["bench", "--out", str(tmp_path / "b"), *argv])
         assert e.value.code == 2 and message in capsys.readouterr().err
+    assert main(["bench", "--out", str(tmp_path / "typo"), "--report"]) == 1
+    assert "holds no suite runs" in capsys.readouterr().err and not (tmp_path / "typo").exists()
 
 
 def test_train_command_scales_the_presets_steps_for_the_camera_track(tmp_path):
@@ -165,6 +179,8 @@ def test_speed_suite_measures_each_row_and_resumes(data, tmp_path, monkeypatch):
     assert "| dense (bevdet4d) | cameras | bf16 |" in (tmp_path / "RESULTS.md").read_text()
     monkeypatch.setattr("benchmarks.model_speed.measure_in_child", lambda *a, **k: pytest.fail("re-measured"))
     assert bench_module.run_speed_suite(**kw) == records
+    (tmp_path / "runs" / "fiptr" / "record.json").unlink()
+    assert bench_module.run_speed_suite(**kw, report_only=True) == records[1:]  # --report measures nothing
 
 
 def test_a_commit_waits_out_another_suites_git_lock(tmp_path):

@@ -70,3 +70,15 @@ def test_other_format_version_is_refused(dataset_dir):
 def test_not_a_dataset(tmp_path):
     with pytest.raises(DatasetError, match="no manifest"):
         SimBEVDataset(tmp_path, "train")
+
+
+def test_the_dataset_digest_names_what_is_held_not_when_or_where():
+    from simdata.storage import dataset_digest
+
+    episodes = [{"file": f"episodes/ep{i:06d}.npz", "split": "train", "sha256": f"{i:064x}", "seed": i} for i in (0, 1)]
+    manifest = {"episodes": episodes, "versions": {"numpy": "2.0"}, "generated": "today"}
+    same = {**manifest, "versions": {"numpy": "2.1"}, "generated": "another machine, another day"}
+    assert dataset_digest(same) == dataset_digest(manifest)
+    for change in ({"sha256": "f" * 64}, {"split": "test"}, {"file": "episodes/other.npz"}):
+        changed = {**manifest, "episodes": [{**episodes[0], **change}, episodes[1]]}
+        assert dataset_digest(changed) != dataset_digest(manifest)

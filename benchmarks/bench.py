@@ -385,10 +385,14 @@ def git_commit(out: Path, message: str) -> None:
         *out.glob(f"runs/**/{RECORD}"),
         *out.glob("runs/**/metrics.jsonl"),
     ]
-    paths = [os.path.relpath(p, out) for p in found]
+    paths = [os.path.relpath(p, out) for p in found if p.exists()]
+    if not paths:
+        return
     _git(out, "add", "-f", "--", *paths)
+    if _git(out, "diff", "--cached", "--quiet", "--", *paths, check=False).returncode == 0:
+        return  # nothing new
     done = _git(out, "commit", "-q", "-m", message, "--", *paths, check=False)
-    if done.returncode != 0 and "nothing to commit" not in done.stdout + done.stderr:
+    if done.returncode != 0:
         print(f"fiptr bench: warning: git commit in {out} failed: {done.stderr.strip()}", file=sys.stderr)
 
 

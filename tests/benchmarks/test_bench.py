@@ -200,3 +200,23 @@ def test_a_commit_waits_out_another_suites_git_lock(tmp_path):
     lock.write_text("")
     with pytest.raises(RuntimeError, match="index.lock"):  # a lock that stays names itself
         bench_module._git(tmp_path, "add", "RESULTS.md", attempts=2)
+
+
+def test_git_commit_commits_the_suites_files_that_exist_and_only_when_new(tmp_path, monkeypatch, capsys):
+    import subprocess
+
+    for who in ("AUTHOR", "COMMITTER"):
+        monkeypatch.setenv(f"GIT_{who}_NAME", "t")
+        monkeypatch.setenv(f"GIT_{who}_EMAIL", "t@t")
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    suite = tmp_path / "small-main"
+    (suite / "runs" / "fiptr" / "seed0").mkdir(parents=True)
+    (suite / "runs" / "fiptr" / "seed0" / "record.json").write_text("{}")
+    (suite / "runs" / "fiptr" / "seed0" / "checkpoint.pt").write_text("weights")
+    (suite / "RESULTS.md").write_text("table\n")  # no results.json yet
+    bench_module.git_commit(suite, "first")
+    bench_module.git_commit(suite, "nothing new")
+    log = subprocess.run(["git", "-C", str(tmp_path), "log", "--format=%s"], capture_output=True, text=True)
+    files = subprocess.run(["git", "-C", str(tmp_path), "ls-files"], capture_output=True, text=True).stdout.split()
+    assert log.stdout == "first\n" and capsys.readouterr().err == ""
+    assert files == ["small-main/RESULTS.md", "small-main/runs/fiptr/seed0/record.json"]  # not the checkpoint

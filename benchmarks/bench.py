@@ -77,8 +77,7 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
             if same is not None:
                 record = reused_record(entry, *same, root=out.parent)
             else:
-                record = train_and_score(entry, seed, preset=preset, data=data, run_dir=run_dir, device=device,
-                                         steps=steps)  # fmt: skip
+                record = train_and_score(entry, seed, cmd=cmd, data=data, run_dir=run_dir, device=device)
         else:
             record = score_reference(entry, data)
         record = {"suite": suite.name, "preset": preset, "machine": machine(), **record}
@@ -236,11 +235,11 @@ def reused_record(entry: Entry, path: Path, found: dict[str, Any], *, root: Path
             "reused_from": os.path.relpath(path.parent, root)}  # fmt: skip
 
 
-def train_and_score(entry: Entry, seed: int, *, preset: str, data: Path, run_dir: Path, device: str,
-                    steps: int | None) -> dict[str, Any]:  # fmt: skip
+def train_and_score(entry: Entry, seed: int, *, cmd: list[str], data: Path, run_dir: Path,
+                    device: str) -> dict[str, Any]:  # fmt: skip
+    """Run `cmd` (`train_command`'s, for this entry, seed and run_dir) in a child, then score its checkpoint."""
     from fiptr.train import CHECKPOINT
 
-    cmd = train_command(entry, seed, preset=preset, data=data, run_dir=run_dir, device=device, steps=steps)
     resumed = (run_dir / CHECKPOINT).exists()
     argv = [sys.executable, "-m", "fiptr", *cmd[1:]] + (["--resume"] if resumed else [])
     start = time.perf_counter()

@@ -21,12 +21,15 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
 from benchmarks.suites import Entry, Suite
-from simdata.storage import MANIFEST, write_json_atomic, write_text_atomic
+from simdata.storage import MANIFEST, dataset_digest, read_manifest, write_json_atomic, write_text_atomic
+
+if TYPE_CHECKING:
+    from fiptr.config import RunConfig
 
 METRIC_KEYS = ("iou_near", "iou_far", "vpq_near", "vpq_far")
 RECORD = "record.json"
@@ -50,12 +53,10 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
                          f"{', '.join(e.name for e in suite.entries)}")  # fmt: skip
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    if data is not None:
-        data = Path(data)
-    elif not report_only:
-        data = ensure_dataset(out / "data", preset, progress)
+    data = suite_dataset(out, data, preset, progress=progress, report_only=report_only)
     seeds = seeds or suite.seeds
     steps = steps or suite.steps
+    digest = dataset_digest(read_manifest(data)) if data is not None and not report_only else None
     jobs = [(e, k) for e in suite.entries for k in (range(seeds) if e.trained else [None])]
     records: list[dict[str, Any]] = []
     bar = tqdm(jobs, desc=f"bench {suite.name}", unit="run", disable=not progress, dynamic_ncols=True)
@@ -68,16 +69,17 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
             continue
         if report_only or (only and entry.name not in only):
             continue
-        assert data is not None
+        assert data is not None and digest is not None
         run_dir.mkdir(parents=True, exist_ok=True)
         if entry.trained:
             assert seed is not None
             cmd = train_command(entry, seed, preset=preset, data=data, run_dir=run_dir, device=device, steps=steps)
-            same = find_identical_run(out.parent, cmd, preset=preset)
+            same = find_identical_run(out.parent, cmd, preset=preset, digest=digest)
             if same is not None:
                 record = reused_record(entry, *same, root=out.parent)
             else:
-                record = train_and_score(entry, seed, cmd=cmd, data=data, run_dir=run_dir, device=device)
+                record = train_and_score(entry, seed, cmd=cmd, data=data, digest=digest, run_dir=run_dir,
+                                         device=device)  # fmt: skip
         else:
             record = score_reference(entry, data)
         record = {"suite": suite.name, "preset": preset, "machine": machine(), **record}
@@ -107,8 +109,7 @@ def run_speed_suite(*, preset: str, out: Path, data: Path | None, progress: bool
     from simdata.config import SCENARIOS
 
     out.mkdir(parents=True, exist_ok=True)
-    if data is None and not report_only:
-        data = ensure_dataset(out / "data", preset, progress)
+    data = suite_dataset(out, data, preset, progress=progress, report_only=report_only)
     jobs = [("model", r) for r in (rows or model_speed.ROWS)] + [("generator", s) for s in (scenarios or SCENARIOS)]
     records: list[dict[str, Any]] = []
     for kind, job in tqdm(jobs, desc="bench speed", unit="row", disable=not progress, dynamic_ncols=True):
@@ -156,6 +157,14 @@ def write_speed_report(out: Path, records: list[dict[str, Any]]) -> None:
     write_text_atomic(out / "RESULTS.md", "\n".join(lines) + "\n")
 
 
+def suite_dataset(out: Path, data: Path | None, preset: str, *, progress: bool, report_only: bool) -> Path | None:
+    """The dataset a suite trains and scores on: `data`; else, unless the suite only rebuilds its reports (which
+    need none), the preset's dataset in out/data."""
+    if data is not None:
+        return Path(data)
+    return None if report_only else ensure_dataset(out / "data", preset, progress)
+
+
 def ensure_dataset(root: Path, preset: str, progress: bool) -> Path:
     """The preset's dataset in `root`: generated (or its generation resumed) unless it is there."""
     if not (root / MANIFEST).exists():
@@ -182,7 +191,7 @@ def train_command(entry: Entry, seed: int, *, preset: str, data: Path, run_dir: 
     return cmd
 
 
-def resolved_run(cmd: list[str]) -> tuple[Any, Path, str]:
+def resolved_run(cmd: list[str]) -> tuple[RunConfig, Path, str]:
     """What a `fiptr train` command line trains: its RunConfig, dataset folder and device."""
     from fiptr.cli import build_parser
     from fiptr.config import resolve_run_config
@@ -192,16 +201,16 @@ def resolved_run(cmd: list[str]) -> tuple[Any, Path, str]:
     return run, Path(args.data), args.device
 
 
-def find_identical_run(root: Path, cmd: list[str], *, preset: str) -> tuple[Path, dict[str, Any]] | None:
+def find_identical_run(root: Path, cmd: list[str], *, preset: str,
+                       digest: str) -> tuple[Path, dict[str, Any]] | None:  # fmt: skip
     """A finished run of any suite under `root` (the suites' common parent) that trained exactly what `cmd`
     would: its record's config (the checkpoint's) reads back as the same RunConfig, seed and steps included, on a
-    dataset of the same digest and the same device. The default model is an entry of every ablation suite;
-    training is deterministic, so it is trained once. Records without that identity are never reused."""
+    dataset of digest `digest` (`simdata.storage.dataset_digest` of `cmd`'s dataset) and the same device. The
+    default model is an entry of every ablation suite; training is deterministic, so it is trained once. Records
+    without that identity are never reused."""
     from fiptr.train import same_config
-    from simdata.storage import dataset_digest, read_manifest
 
-    run, data, device = resolved_run(cmd)
-    digest = dataset_digest(read_manifest(data))
+    run, _, device = resolved_run(cmd)
     for path in sorted(root.glob(f"*/runs/**/{RECORD}")):
         found = _load(path)
         if "reused_from" in found or found.get("preset") != preset:
@@ -235,7 +244,7 @@ def reused_record(entry: Entry, path: Path, found: dict[str, Any], *, root: Path
             "reused_from": os.path.relpath(path.parent, root)}  # fmt: skip
 
 
-def train_and_score(entry: Entry, seed: int, *, cmd: list[str], data: Path, run_dir: Path,
+def train_and_score(entry: Entry, seed: int, *, cmd: list[str], data: Path, digest: str, run_dir: Path,
                     device: str) -> dict[str, Any]:  # fmt: skip
     """Run `cmd` (`train_command`'s, for this entry, seed and run_dir) in a child, then score its checkpoint."""
     from fiptr.train import CHECKPOINT
@@ -252,19 +261,18 @@ def train_and_score(entry: Entry, seed: int, *, cmd: list[str], data: Path, run_
         raise RuntimeError(f"{' '.join(cmd)} failed with exit code {code}; see {run_dir / 'train.log'}")
     metrics = score_checkpoint(run_dir / CHECKPOINT, data, device)
     return {"entry": entry.name, "kind": entry.kind, "track": entry.track, "seed": seed,
-            "overrides": list(entry.overrides), "command": shlex.join(cmd), **run_identity(run_dir, data, device),
+            "overrides": list(entry.overrides), "command": shlex.join(cmd), **run_identity(run_dir, digest, device),
             "resumed": resumed,
             "train_seconds": training_seconds(run_dir) or seconds, "samples_per_s": _last_samples_per_s(run_dir),
             "peak_rss_mib": usage.ru_maxrss / 1024, "metrics": metrics, "paper": entry.paper}  # fmt: skip
 
 
-def run_identity(run_dir: Path, data: Path, device: str) -> dict[str, Any]:
+def run_identity(run_dir: Path, digest: str, device: str) -> dict[str, Any]:
     """What a run trained, for reuse by other suites: its checkpoint's config, the dataset digest, the device."""
     from fiptr.train import CHECKPOINT, load_checkpoint
-    from simdata.storage import dataset_digest, read_manifest
 
     config = load_checkpoint(run_dir / CHECKPOINT)["config"]
-    return {"config": config, "data_digest": dataset_digest(read_manifest(data)), "device": device}
+    return {"config": config, "data_digest": digest, "device": device}
 
 
 def score_checkpoint(checkpoint: Path, data: Path, device: str) -> dict[str, Any]:

@@ -12,7 +12,7 @@ from benchmarks.plots import seed0_checkpoint
 from benchmarks.suites import SUITES, Entry, Suite
 from fiptr.cli import main
 from simdata.config import PRESETS as DATA_PRESETS
-from simdata.storage import write_json_atomic
+from simdata.storage import dataset_digest, read_manifest, write_json_atomic
 
 
 @pytest.fixture(scope="module")
@@ -117,13 +117,14 @@ def test_a_run_another_suite_finished_with_the_same_config_is_reused_not_retrain
     assert not (runs / "fada" / "seed0" / "checkpoint.pt").exists()
     assert json.loads((runs / "fada" / "seed0" / "record.json").read_text()) == fada
     assert "fada is `main/runs/fiptr-oracle-bev/seed0`" in (tmp_path / "ablation" / "RESULTS.md").read_text()
-    assert first["config"]["train"]["steps"] == 2 and first["device"] == "cpu" and len(first["data_digest"]) == 64
+    assert first["config"]["train"]["steps"] == 2 and first["device"] == "cpu"
+    assert first["data_digest"] == dataset_digest(read_manifest(data))
     cmd = bench_module.train_command(ablation.entries[0], 0, preset="tiny", data=data, run_dir=tmp_path,
                                      device="cpu", steps=2)  # fmt: skip
     source = tmp_path / "main" / "runs" / "fiptr-oracle-bev" / "seed0" / "record.json"
     for field, value in (("data_digest", "0" * 64), ("device", "cuda"), ("config", None)):  # another dataset, ...
         write_json_atomic(source, {**first, field: value})  # ... device, or a record from before configs were kept
-        assert bench_module.find_identical_run(tmp_path, cmd, preset="tiny") is None
+        assert bench_module.find_identical_run(tmp_path, cmd, preset="tiny", digest=first["data_digest"]) is None
     write_json_atomic(source, {**first, "metrics": {**first["metrics"], "iou_near": 0.5}})  # rescored since
     reported = run_suite(ablation, preset="tiny", out=tmp_path / "ablation", progress=False, report_only=True)
     assert reported[0]["metrics"]["iou_near"] == 0.5  # the copy follows its source

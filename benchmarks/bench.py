@@ -3,9 +3,10 @@ so each run's peak memory is its own) and scored on the test split, one record p
 
 DIR/runs/ENTRY/seedK/ holds a run (train.log, metrics.jsonl, checkpoint.pt) and, once scored, record.json; the
 suite skips runs that have a record and resumes a run that has only a checkpoint, so a killed suite continues
-where it stopped. DIR/results.json and DIR/RESULTS.md are rewritten after every finished run. With
-`commit=True` (`--commit`) the records, training curves (metrics.jsonl) and reports are committed to git as they
-come, so a suite can span sessions and machines; checkpoints and logs are not committed. A run that some suite
+where it stopped. DIR/results.json and DIR/RESULTS.md are rewritten after every finished run, from every record
+on disk (so two processes may run parts of one suite, `--only`). With `commit=True` (`--commit`) the records,
+finished runs' training curves (metrics.jsonl) and reports are committed to git as they come, so a suite can
+span sessions and machines; checkpoints, logs and running runs' curves are not committed. A run that some suite
 beside DIR (a folder of DIR's parent) has already finished with the same resolved config, seed, dataset and
 device (the default model is an entry of every ablation suite) is not trained again: its record is copied,
 with `reused_from` naming it.
@@ -58,14 +59,13 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
     steps = steps or suite.steps
     digest = dataset_digest(read_manifest(data)) if data is not None and not report_only else None
     jobs = [(e, k) for e in suite.entries for k in (range(seeds) if e.trained else [None])]
-    records: list[dict[str, Any]] = []
     bar = tqdm(jobs, desc=f"bench {suite.name}", unit="run", disable=not progress, dynamic_ncols=True)
     for entry, seed in bar:
-        run_dir = out / "runs" / entry.name / (f"seed{seed}" if seed is not None else "")
+        run_dir = _run_dir(out, entry, seed)
         path = run_dir / RECORD
         bar.set_postfix(run=f"{entry.name}" + (f" seed {seed}" if seed is not None else ""))
         if path.exists():
-            records.append(_refreshed(entry, path, root=out.parent))
+            _refresh(entry, path, root=out.parent)
             continue
         if report_only or (only and entry.name not in only):
             continue
@@ -84,8 +84,7 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
             record = score_reference(entry, data)
         record = {"suite": suite.name, "preset": preset, "machine": machine(), **record}
         write_json_atomic(path, record)
-        records.append(record)
-        write_reports(out, suite, records)
+        write_reports(out, suite, finished_records(out, jobs))
         if commit:
             git_commit(
                 out, f"bench {suite.name} ({preset}): {entry.name}" + (f" seed {seed}" if seed is not None else "")
@@ -93,10 +92,22 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
     from benchmarks.plots import write_qualitative
 
     pictures = write_qualitative(out, data, device=device) if data is not None else []
+    records = finished_records(out, jobs)
     write_reports(out, suite, records)  # after the pictures, which it links
     if commit and (pictures or report_only):
         git_commit(out, f"bench {suite.name} ({preset}): " + ("reports" if report_only else "qualitative pictures"))
     return records
+
+
+def _run_dir(out: Path, entry: Entry, seed: int | None) -> Path:
+    return out / "runs" / entry.name / (f"seed{seed}" if seed is not None else "")
+
+
+def finished_records(out: Path, jobs: list[tuple[Entry, int | None]]) -> list[dict[str, Any]]:
+    """The records of `jobs` that are on disk, in suite order: the reports show every finished run, those of
+    entries this process skips (`--only`) or has not reached, or that a suite process beside it finished."""
+    paths = [_run_dir(out, entry, seed) / RECORD for entry, seed in jobs]
+    return [_load(path) for path in paths if path.exists()]
 
 
 def run_speed_suite(*, preset: str, out: Path, data: Path | None, progress: bool, commit: bool,
@@ -224,16 +235,14 @@ def find_identical_run(root: Path, cmd: list[str], *, preset: str,
     return None
 
 
-def _refreshed(entry: Entry, path: Path, *, root: Path) -> dict[str, Any]:
-    """The record at `path`; a copy is first brought up to date with its source (rescored since, say)."""
+def _refresh(entry: Entry, path: Path, *, root: Path) -> None:
+    """Bring the record at `path`, if it is a copy, up to date with its source (rescored since, say)."""
     record = _load(path)
     source = root / record.get("reused_from", "") / RECORD
     if "reused_from" in record and source.is_file():
         fresh = {"suite": record["suite"], **reused_record(entry, source, _load(source), root=root)}
         if fresh != record:
             write_json_atomic(path, fresh)
-            record = fresh
-    return record
 
 
 def reused_record(entry: Entry, path: Path, found: dict[str, Any], *, root: Path) -> dict[str, Any]:
@@ -389,8 +398,8 @@ def git_commit(out: Path, message: str) -> None:
         out / "results.json",
         out / "RESULTS.md",
         *out.glob("*.png"),
-        *out.glob(f"runs/**/{RECORD}"),
-        *out.glob("runs/**/metrics.jsonl"),
+        *(records := list(out.glob(f"runs/**/{RECORD}"))),
+        *(record.parent / "metrics.jsonl" for record in records),  # finished runs' curves, not a running one's
     ]
     paths = [os.path.relpath(p, out) for p in found if p.exists()]
     if not paths:

@@ -137,6 +137,21 @@ def test_a_run_another_suite_finished_with_the_same_config_is_reused_not_retrain
     assert again[0]["reused_from"] == "main/runs/fiptr-oracle-bev/seed0" and len(trained) == 2
 
 
+def test_every_report_shows_the_runs_of_entries_the_suite_process_skips_or_has_not_reached(data, tmp_path,
+                                                                                        monkeypatch):  # fmt: skip
+    suite = Suite("mini", "two entries", (Entry("fiptr", track="oracle-bev"), Entry("static", kind="static")))
+    out = tmp_path / "mini"
+    run_suite(suite, preset="tiny", out=out, data=data, progress=False, only=("static",))
+    reports = []
+    real_write = bench_module.write_reports
+    monkeypatch.setattr(bench_module, "write_reports",
+                        lambda o, s, rs: (reports.append([r["entry"] for r in rs]), real_write(o, s, rs)))  # fmt: skip
+    records = run_suite(suite, preset="tiny", out=out, data=data, steps=2, progress=False, only=("fiptr",))
+    assert reports == [["fiptr", "static"]] * 2  # after fiptr's run and at the end; static was not dropped
+    assert [r["entry"] for r in records] == ["fiptr", "static"]
+    assert "| static |" in (out / "RESULTS.md").read_text()
+
+
 def test_bench_flags_are_checked(tmp_path, capsys):
     for argv, message in ((["--suite", "nope"], "invalid choice"), (["--data", str(tmp_path)], "no manifest")):
         with pytest.raises(SystemExit) as e:
@@ -214,10 +229,17 @@ def test_git_commit_commits_the_suites_files_that_exist_and_only_when_new(tmp_pa
     (suite / "runs" / "fiptr" / "seed0").mkdir(parents=True)
     (suite / "runs" / "fiptr" / "seed0" / "record.json").write_text("{}")
     (suite / "runs" / "fiptr" / "seed0" / "checkpoint.pt").write_text("weights")
+    (suite / "runs" / "fiptr" / "seed0" / "metrics.jsonl").write_text('{"step": 10}\n')
+    (suite / "runs" / "fiptr" / "seed1").mkdir()
+    (suite / "runs" / "fiptr" / "seed1" / "metrics.jsonl").write_text('{"step": 10}\n')  # still training
     (suite / "RESULTS.md").write_text("table\n")  # no results.json yet
     bench_module.git_commit(suite, "first")
     bench_module.git_commit(suite, "nothing new")
     log = subprocess.run(["git", "-C", str(tmp_path), "log", "--format=%s"], capture_output=True, text=True)
     files = subprocess.run(["git", "-C", str(tmp_path), "ls-files"], capture_output=True, text=True).stdout.split()
     assert log.stdout == "first\n" and capsys.readouterr().err == ""
-    assert files == ["small-main/RESULTS.md", "small-main/runs/fiptr/seed0/record.json"]  # not the checkpoint
+    assert files == [
+        "small-main/RESULTS.md",
+        "small-main/runs/fiptr/seed0/metrics.jsonl",
+        "small-main/runs/fiptr/seed0/record.json",
+    ]  # not the checkpoint, nor seed 1's partial curve

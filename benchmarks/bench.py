@@ -39,10 +39,10 @@ RECORD = "record.json"
 def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None, device: str = "cpu",
               seeds: int | None = None, steps: int | None = None, progress: bool = True, commit: bool = False,
               only: tuple[str, ...] = (), report_only: bool = False) -> list[dict[str, Any]]:  # fmt: skip
-    """Run (or resume) `suite`; return every run's record in suite order. With `only`, run just those entries
-    (the reports still show every entry's finished runs); with `report_only`, none: the reports are rebuilt from
-    the finished runs (the qualitative pictures too when `data` is given), e.g. after a run of `--only` or
-    `--seeds` left them showing part of the suite."""
+    """Run (or resume) `suite` (`seeds` per trained entry: 0 to seeds - 1); return every finished run's record, in
+    suite order (`finished_records`). With `only`, run just those entries (the reports still show every entry's
+    finished runs); with `report_only`, none: the reports are rebuilt from the finished runs (the qualitative
+    pictures too when `data` is given)."""
     if report_only and not (Path(out) / "runs").is_dir():
         raise ValueError(f"--report: {out} holds no suite runs (no {Path(out) / 'runs'})")
     if suite.name == "speed":
@@ -65,7 +65,6 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
         path = run_dir / RECORD
         bar.set_postfix(run=f"{entry.name}" + (f" seed {seed}" if seed is not None else ""))
         if path.exists():
-            _refresh(entry, path, root=out.parent)
             continue
         if report_only or (only and entry.name not in only):
             continue
@@ -84,7 +83,7 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
             record = score_reference(entry, data)
         record = {"suite": suite.name, "preset": preset, "machine": machine(), **record}
         write_json_atomic(path, record)
-        write_reports(out, suite, finished_records(out, jobs))
+        write_reports(out, suite, finished_records(out, suite))
         if commit:
             git_commit(
                 out, f"bench {suite.name} ({preset}): {entry.name}" + (f" seed {seed}" if seed is not None else "")
@@ -92,7 +91,7 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
     from benchmarks.plots import write_qualitative
 
     pictures = write_qualitative(out, data, device=device) if data is not None else []
-    records = finished_records(out, jobs)
+    records = finished_records(out, suite)
     write_reports(out, suite, records)  # after the pictures, which it links
     if commit and (pictures or report_only):
         git_commit(out, f"bench {suite.name} ({preset}): " + ("reports" if report_only else "qualitative pictures"))
@@ -103,11 +102,19 @@ def _run_dir(out: Path, entry: Entry, seed: int | None) -> Path:
     return out / "runs" / entry.name / (f"seed{seed}" if seed is not None else "")
 
 
-def finished_records(out: Path, jobs: list[tuple[Entry, int | None]]) -> list[dict[str, Any]]:
-    """The records of `jobs` that are on disk, in suite order: the reports show every finished run, those of
-    entries this process skips (`--only`) or has not reached, or that a suite process beside it finished."""
-    paths = [_run_dir(out, entry, seed) / RECORD for entry, seed in jobs]
-    return [_load(path) for path in paths if path.exists()]
+def finished_records(out: Path, suite: Suite) -> list[dict[str, Any]]:
+    """Every record of `suite`'s entries on disk, in suite order and then by seed, copies first brought up to date
+    with their sources: the reports show each finished run, those of entries this process skips (`--only`) or has
+    not reached, of seeds past its `--seeds`, or that a suite process beside it finished."""
+    records = []
+    for entry in suite.entries:
+        if entry.trained:
+            dirs = (p.parent for p in (out / "runs" / entry.name).glob(f"seed*/{RECORD}"))
+            paths = [d / RECORD for _, d in sorted((int(d.name[4:]), d) for d in dirs if d.name[4:].isdigit())]
+        else:
+            paths = [_run_dir(out, entry, None) / RECORD]
+        records += [_refreshed(entry, path, root=out.parent) for path in paths if path.exists()]
+    return records
 
 
 def run_speed_suite(*, preset: str, out: Path, data: Path | None, progress: bool, commit: bool,
@@ -235,14 +242,16 @@ def find_identical_run(root: Path, cmd: list[str], *, preset: str,
     return None
 
 
-def _refresh(entry: Entry, path: Path, *, root: Path) -> None:
-    """Bring the record at `path`, if it is a copy, up to date with its source (rescored since, say)."""
+def _refreshed(entry: Entry, path: Path, *, root: Path) -> dict[str, Any]:
+    """The record at `path`; a copy is first brought up to date with its source (rescored since, say)."""
     record = _load(path)
     source = root / record.get("reused_from", "") / RECORD
     if "reused_from" in record and source.is_file():
         fresh = {"suite": record["suite"], **reused_record(entry, source, _load(source), root=root)}
         if fresh != record:
             write_json_atomic(path, fresh)
+            record = fresh
+    return record
 
 
 def reused_record(entry: Entry, path: Path, found: dict[str, Any], *, root: Path) -> dict[str, Any]:

@@ -137,7 +137,7 @@ def test_a_run_another_suite_finished_with_the_same_config_is_reused_not_retrain
     assert again[0]["reused_from"] == "main/runs/fiptr-oracle-bev/seed0" and len(trained) == 2
 
 
-def test_every_report_shows_the_runs_of_entries_the_suite_process_skips_or_has_not_reached(data, tmp_path,
+def test_every_report_shows_the_runs_the_suite_process_skips_or_has_not_reached_and_later_seeds(data, tmp_path,
                                                                                         monkeypatch):  # fmt: skip
     suite = Suite("mini", "two entries", (Entry("fiptr", track="oracle-bev"), Entry("static", kind="static")))
     out = tmp_path / "mini"
@@ -150,6 +150,11 @@ def test_every_report_shows_the_runs_of_entries_the_suite_process_skips_or_has_n
     assert reports == [["fiptr", "static"]] * 2  # after fiptr's run and at the end; static was not dropped
     assert [r["entry"] for r in records] == ["fiptr", "static"]
     assert "| static |" in (out / "RESULTS.md").read_text()
+    monkeypatch.undo()
+    run_suite(suite, preset="tiny", out=out, data=data, steps=2, seeds=2, progress=False, only=("fiptr",))
+    reported = run_suite(suite, preset="tiny", out=out, progress=False, report_only=True)  # the suite's 1 seed
+    assert [(r["entry"], r["seed"]) for r in reported] == [("fiptr", 0), ("fiptr", 1), ("static", None)]
+    assert "| fiptr | oracle-bev | 2 |" in (out / "RESULTS.md").read_text()  # seed 1 is not dropped
 
 
 def test_bench_flags_are_checked(tmp_path, capsys):

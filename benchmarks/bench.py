@@ -109,11 +109,11 @@ def finished_records(out: Path, suite: Suite) -> list[dict[str, Any]]:
     records = []
     for entry in suite.entries:
         if entry.trained:
-            dirs = (p.parent for p in (out / "runs" / entry.name).glob(f"seed*/{RECORD}"))
-            paths = [d / RECORD for _, d in sorted((int(d.name[4:]), d) for d in dirs if d.name[4:].isdigit())]
+            found = [p for p in (out / "runs" / entry.name).glob(f"seed*/{RECORD}") if p.parent.name[4:].isdigit()]
+            paths = sorted(found, key=lambda p: int(p.parent.name[4:]))
         else:
-            paths = [_run_dir(out, entry, None) / RECORD]
-        records += [_refreshed(entry, path, root=out.parent) for path in paths if path.exists()]
+            paths = [p for p in [_run_dir(out, entry, None) / RECORD] if p.exists()]
+        records += [_refreshed(entry, path, root=out.parent) for path in paths]
     return records
 
 
@@ -209,14 +209,14 @@ def train_command(entry: Entry, seed: int, *, preset: str, data: Path, run_dir: 
     return cmd
 
 
-def resolved_run(cmd: list[str]) -> tuple[RunConfig, Path, str]:
-    """What a `fiptr train` command line trains: its RunConfig, dataset folder and device."""
+def resolved_run(cmd: list[str]) -> tuple[RunConfig, str]:
+    """What a `fiptr train` command line trains: its RunConfig and device."""
     from fiptr.cli import build_parser
     from fiptr.config import resolve_run_config
 
     args = build_parser()[0].parse_args(cmd[1:])
     run = resolve_run_config(args.preset, input=args.input, encoder=args.encoder, steps=args.steps, sets=args.set)
-    return run, Path(args.data), args.device
+    return run, args.device
 
 
 def find_identical_run(root: Path, cmd: list[str], *, preset: str,
@@ -228,7 +228,7 @@ def find_identical_run(root: Path, cmd: list[str], *, preset: str,
     without that identity are never reused."""
     from fiptr.train import same_config
 
-    run, _, device = resolved_run(cmd)
+    run, device = resolved_run(cmd)
     for path in sorted(root.glob(f"*/runs/**/{RECORD}")):
         found = _load(path)
         if "reused_from" in found or found.get("preset") != preset:
@@ -403,13 +403,9 @@ def git_commit(out: Path, message: str) -> None:
     inside = subprocess.run(["git", "-C", str(out), "rev-parse", "--is-inside-work-tree"], capture_output=True)
     if inside.returncode != 0:
         return
-    found = [
-        out / "results.json",
-        out / "RESULTS.md",
-        *out.glob("*.png"),
-        *(records := list(out.glob(f"runs/**/{RECORD}"))),
-        *(record.parent / "metrics.jsonl" for record in records),  # finished runs' curves, not a running one's
-    ]
+    records = list(out.glob(f"runs/**/{RECORD}"))
+    curves = [record.parent / "metrics.jsonl" for record in records]  # finished runs' curves, not a running one's
+    found = [out / "results.json", out / "RESULTS.md", *out.glob("*.png"), *records, *curves]
     paths = [os.path.relpath(p, out) for p in found if p.exists()]
     if not paths:
         return

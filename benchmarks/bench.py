@@ -37,12 +37,14 @@ RECORD = "record.json"
 
 
 def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None, device: str = "cpu",
-              seeds: int | None = None, steps: int | None = None, progress: bool = True, commit: bool = False,
-              only: tuple[str, ...] = (), report_only: bool = False) -> list[dict[str, Any]]:  # fmt: skip
-    """Run (or resume) `suite` (`seeds` per trained entry: 0 to seeds - 1); return every finished run's record, in
-    suite order (`finished_records`). With `only`, run just those entries (the reports still show every entry's
-    finished runs); with `report_only`, none: the reports are rebuilt from the finished runs (the qualitative
-    pictures too when `data` is given)."""
+              seeds: int | None = None, first_seed: int = 0, steps: int | None = None, progress: bool = True,
+              commit: bool = False, only: tuple[str, ...] = (),
+              report_only: bool = False) -> list[dict[str, Any]]:  # fmt: skip
+    """Run (or resume) `suite` (`seeds` per trained entry: first_seed to seeds - 1); return every finished run's
+    record, in suite order (`finished_records`). With `only`, run just those entries (the reports still show every
+    entry's finished runs); with `first_seed`, only the later seeds, so that a second process can train them while
+    another trains the earlier ones; with `report_only`, none: the reports are rebuilt from the finished runs (the
+    qualitative pictures too when `data` is given)."""
     if report_only and not (Path(out) / "runs").is_dir():
         raise ValueError(f"--report: {out} holds no suite runs (no {Path(out) / 'runs'})")
     if suite.name == "speed":
@@ -56,9 +58,12 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
     out.mkdir(parents=True, exist_ok=True)
     data = suite_dataset(out, data, preset, progress=progress, report_only=report_only)
     seeds = seeds or suite.seeds
+    if not 0 <= first_seed < seeds:
+        raise ValueError(f"--first-seed {first_seed}: expected 0 to {seeds - 1} (--seeds {seeds} trains seeds 0 to "
+                         f"{seeds - 1})")  # fmt: skip
     steps = steps or suite.steps
     digest = dataset_digest(read_manifest(data)) if data is not None and not report_only else None
-    jobs = [(e, k) for e in suite.entries for k in (range(seeds) if e.trained else [None])]
+    jobs = [(e, k) for e in suite.entries for k in (range(first_seed, seeds) if e.trained else [None])]
     bar = tqdm(jobs, desc=f"bench {suite.name}", unit="run", disable=not progress, dynamic_ncols=True)
     for entry, seed in bar:
         run_dir = _run_dir(out, entry, seed)

@@ -216,7 +216,7 @@ def cmd_bench(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     suite = SUITES[args.suite]
     try:
         records = run_suite(suite, preset=args.preset, out=args.out, data=args.data, device=args.device,
-                            seeds=args.seeds, steps=args.steps, progress=not args.quiet,
+                            seeds=args.seeds, first_seed=args.first_seed, steps=args.steps, progress=not args.quiet,
                             commit=args.commit, only=tuple(args.only), report_only=args.report)  # fmt: skip
     except (RuntimeError, ValueError, DatasetError) as e:
         print(f"fiptr bench: {e}", file=sys.stderr)
@@ -312,6 +312,13 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
     )
     p.add_argument("--data", type=Path, help="dataset folder (default: OUT/data, generated if absent)")
     p.add_argument("--seeds", type=positive_int, help="seeds per trained entry (default: the suite's)")
+    p.add_argument(
+        "--first-seed",
+        type=non_negative_int,
+        default=0,
+        metavar="K",
+        help="train seeds K to SEEDS - 1 only: a second suite process can take the later seeds of an entry",
+    )
     p.add_argument("--steps", type=positive_int, help="training steps per run (default: the suite's or preset's)")
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
     p.add_argument("--commit", action="store_true", help="git-commit records and reports as runs finish")

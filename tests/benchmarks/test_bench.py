@@ -157,6 +157,16 @@ def test_every_report_shows_the_runs_the_suite_process_skips_or_has_not_reached_
     assert "| fiptr | oracle-bev | 2 |" in (out / "RESULTS.md").read_text()  # seed 1 is not dropped
 
 
+def test_first_seed_leaves_the_earlier_seeds_to_another_process(data, tmp_path):
+    suite = Suite("mini", "one entry", (Entry("fiptr", track="oracle-bev"),))
+    out = tmp_path / "mini"
+    records = run_suite(suite, preset="tiny", out=out, data=data, steps=2, seeds=3, first_seed=2, progress=False)
+    assert [r["seed"] for r in records] == [2] and "--set train.seed=2" in records[0]["command"]
+    assert sorted(p.name for p in (out / "runs" / "fiptr").iterdir()) == ["seed2"]  # seeds 0 and 1 not started
+    with pytest.raises(ValueError, match="--first-seed 3: expected 0 to 2"):
+        run_suite(suite, preset="tiny", out=out, data=data, seeds=3, first_seed=3, progress=False)
+
+
 def test_bench_flags_are_checked(tmp_path, capsys):
     for argv, message in ((["--suite", "nope"], "invalid choice"), (["--data", str(tmp_path)], "no manifest")):
         with pytest.raises(SystemExit) as e:

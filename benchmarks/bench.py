@@ -54,13 +54,13 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
     if unknown:
         raise ValueError(f"--only: suite {suite.name} has no entry {unknown[0]!r}; its entries: "
                          f"{', '.join(e.name for e in suite.entries)}")  # fmt: skip
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    data = suite_dataset(out, data, preset, progress=progress, report_only=report_only)
     seeds = seeds or suite.seeds
     if not 0 <= first_seed < seeds:
         raise ValueError(f"--first-seed {first_seed}: expected 0 to {seeds - 1} (--seeds {seeds} trains seeds 0 to "
                          f"{seeds - 1})")  # fmt: skip
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    data = suite_dataset(out, data, preset, progress=progress, report_only=report_only)
     steps = steps or suite.steps
     digest = dataset_digest(read_manifest(data)) if data is not None and not report_only else None
     jobs = [(e, k) for e in suite.entries for k in (range(first_seed, seeds) if e.trained else [None])]

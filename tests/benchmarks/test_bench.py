@@ -164,7 +164,8 @@ def test_first_seed_leaves_the_earlier_seeds_to_another_process(data, tmp_path):
     assert [r["seed"] for r in records] == [2] and "--set train.seed=2" in records[0]["command"]
     assert sorted(p.name for p in (out / "runs" / "fiptr").iterdir()) == ["seed2"]  # seeds 0 and 1 not started
     with pytest.raises(ValueError, match="--first-seed 3: expected 0 to 2"):
-        run_suite(suite, preset="tiny", out=out, data=data, seeds=3, first_seed=3, progress=False)
+        run_suite(suite, preset="tiny", out=tmp_path / "new", seeds=3, first_seed=3, progress=False)
+    assert not (tmp_path / "new").exists()  # refused before any folder or dataset is made
 
 
 def test_bench_flags_are_checked(tmp_path, capsys):

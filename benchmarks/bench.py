@@ -453,7 +453,8 @@ def training_seconds(run_dir: Path) -> float:
 def _last_samples_per_s(run_dir: Path) -> float | None:
     import json
 
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if '"loss"' in line]
+    lines = (run_dir / "metrics.jsonl").read_text().splitlines()
+    rows = [r for r in map(json.loads, lines) if "samples_per_s" in r]  # training steps, not validations
     return rows[-1]["samples_per_s"] if rows else None
 
 

@@ -72,7 +72,7 @@ def measure(run: RunConfig, data: Path, batch_size: int, steps: int) -> dict[str
     amp = run.train.amp == "bf16"
 
     def train_step() -> None:
-        total, _ = compute_losses(model, criterion, batch, ds, run, amp)
+        total, _ = compute_losses(model, criterion, batch, run, amp)
         optimizer.zero_grad()
         total.backward()
         optimizer.step()

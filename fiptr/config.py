@@ -85,6 +85,9 @@ class DecoderConfig:
     ffn_dim: int = 512
     dropout: float = 0.1
     share_mask_heads: bool = False  # ablation: one context CNN and one query MLP for every frame
+    # Not in the released code: a fixed sine positional encoding added to F0 where the decoder reads it. Without
+    # it, oracle-bev F0 is translation invariant and one query's mask covers identical cars far apart.
+    f0_positional: bool = True
 
 
 @dataclass(frozen=True)
@@ -177,12 +180,17 @@ class TrainConfig:
     workers: int = 2
     seed: int = 0
     amp: str = "none"  # "bf16": autocast on CPU and GPU
+    # Stop once validation VPQ (the mean of near and far) has not beaten its best for this many validations in a
+    # row (the plateau of a learning curve); 0 trains all `steps`.
+    patience: int = 0
 
     def __post_init__(self) -> None:
         if self.amp not in ("none", "bf16"):
             raise ValueError(f"train.amp must be 'none' or 'bf16', got {self.amp!r}")
         if self.steps < 1 or self.batch_size < 1:
             raise ValueError("train.steps and train.batch_size must be >= 1")
+        if self.patience < 0:
+            raise ValueError(f"train.patience must be >= 0, got {self.patience}")
 
 
 @dataclass(frozen=True)

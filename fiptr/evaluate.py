@@ -69,9 +69,15 @@ def evaluate_model(
     limit: int | None = None,
     amp: bool = False,
     progress: bool = True,
+    loss_fn: Callable[[dict[str, Any], dict[str, Any]], dict[str, torch.Tensor]] | None = None,
 ) -> dict[str, Any]:
     """Score a model (FipTR or the dense baseline: its `instances` method gives the ids) on (the first `limit`
-    samples of) a SimBEVDataset, batched."""
+    samples of) a SimBEVDataset, batched.
+
+    With `loss_fn(outputs, batch) -> {"loss": total, term: value, ...}` (the training criterion), the result also
+    holds "losses": each key's mean over the batches, weighted by their sizes, so a validation loss sits beside the
+    training loss in metrics.jsonl.
+    """
     from torch.utils.data import DataLoader, Subset
 
     from fiptr.detection import DetectionMetrics
@@ -88,15 +94,20 @@ def evaluate_model(
     metrics = RangeMetrics(dataset.grid)
     detection = DetectionMetrics(len(CLASSES))
     has_boxes = False
+    loss_sums: dict[str, float] = {}
     for batch in tqdm(loader, desc="eval", unit="batch", disable=not progress, dynamic_ncols=True):
         batch = {k: [x.to(dev) for x in v] if isinstance(v, list) else v.to(dev) for k, v in batch.items()}
         with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=amp):
             out = model(batch)
         pred = model.instances(out, threshold)
+        if loss_fn is not None:
+            n = len(batch["instance"])
+            for key, value in loss_fn(out, batch).items():
+                loss_sums[key] = loss_sums.get(key, 0.0) + float(value) * n
         metrics.update(pred.cpu().numpy(), batch["instance"].cpu().numpy())
         if "pred_boxes" in out:  # FipTR's box branch: every query is a detection
             has_boxes = True
-            found = decode_detections(out["pred_logits"], out["pred_boxes"], dataset.grid)
+            found = decode_detections(out["pred_logits"], out["pred_boxes"])
             for b, det in enumerate(found):
                 gt = {"boxes": batch["boxes"][b].cpu().numpy(), "labels": batch["labels"][b].cpu().numpy()}
                 detection.update({k: det[k].cpu().numpy() for k in ("boxes", "scores", "labels")}, gt)
@@ -104,4 +115,6 @@ def evaluate_model(
     result = metrics.compute()
     if has_boxes:
         result["detection"] = detection.compute()
+    if loss_fn is not None:
+        result["losses"] = {key: total / max(metrics.samples, 1) for key, total in loss_sums.items()}
     return result

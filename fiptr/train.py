@@ -110,16 +110,26 @@ def compute_losses(
     model: nn.Module,
     criterion: nn.Module,
     batch: dict[str, Any],
-    ds: SimBEVDataset,
     run: RunConfig,
     amp: bool,
     ctx: distributed.Context | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """The total and the unweighted terms of one batch; `model` may be wrapped in DDP."""
     device = next(model.parameters()).device
-    count_mean = ctx.count_mean if ctx is not None and ctx.distributed else None
     with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
         outputs = model(batch)
+    return losses_of_outputs(outputs, criterion, batch, run, ctx)
+
+
+def losses_of_outputs(
+    outputs: dict[str, Any],
+    criterion: nn.Module,
+    batch: dict[str, Any],
+    run: RunConfig,
+    ctx: distributed.Context | None = None,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """The total and the unweighted terms of a forward's outputs (training, and validation loss)."""
+    count_mean = ctx.count_mean if ctx is not None and ctx.distributed else None
     outputs = {k: _to_float(v) for k, v in outputs.items()}  # losses in fp32 whatever the autocast did
     extra: dict[str, torch.Tensor] = {}
     if run.model.encoder.depth_supervision and "depth_logits" in outputs:
@@ -139,7 +149,7 @@ def compute_losses(
         if extra:
             total = total + weighted_sum(extra, run.model.loss)
         return total, {**terms, **extra}
-    targets = build_targets(batch, ds.grid)
+    targets = build_targets(batch)
     terms = criterion(
         outputs, targets, flow=batch["flow"][:, 1:], flow_mask=batch["flow_mask"][:, 1:], count_mean=count_mean
     )
@@ -223,6 +233,7 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
     optimizer = torch.optim.AdamW(model.parameters(), lr=run.train.lr, weight_decay=run.train.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, run))
     step = 0
+    best = {"step": 0, "score": -math.inf}  # the best validation VPQ so far, for train.patience
     ckpt_path = out_dir / CHECKPOINT
     if resume and ckpt_path.exists():
         state = load_checkpoint(ckpt_path, dev)
@@ -232,6 +243,7 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         step = int(state["step"])
+        best = state.get("best", best)
         torch.set_rng_state(state["rng"]["torch"])
         if ctx.is_main:
             truncate_metrics(out_dir / METRICS, step)
@@ -254,7 +266,7 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
     batches = iter(loader)
     while step < run.train.steps:
         batch = to_device(next(batches), dev)
-        total, terms = compute_losses(trained, criterion, batch, ds, run, amp, ctx)
+        total, terms = compute_losses(trained, criterion, batch, run, amp, ctx)
         # every rank takes the same decision: a NaN on one rank would otherwise hang the others in all_reduce
         if not torch.isfinite(ctx.mean(total)):
             raise FloatingPointError(
@@ -282,11 +294,19 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
             log.write(json.dumps(record) + "\n")
             log.flush()
         if step % run.train.val_every == 0 or step == run.train.steps:
+            plateau = torch.zeros(())
             if ctx.is_main and log is not None:
                 last_val = validate_and_save(model, val, run, step, optimizer, scheduler, data_cfg, ctx, ckpt_path,
-                                             log, amp)  # fmt: skip
+                                             log, amp, criterion, best)  # fmt: skip
                 trained.train()
+                patience = run.train.patience
+                plateau.fill_(float(patience > 0 and step - best["step"] >= patience * run.train.val_every))
             ctx.barrier()  # the other ranks wait for rank 0's validation and checkpoint
+            if float(ctx.mean(plateau)) > 0:  # rank 0's decision, seen by every rank
+                if log is not None:
+                    log.write(json.dumps({"step": step, "stopped": "plateau", "best": best}) + "\n")
+                    log.flush()
+                break
     bar.close()
     if log is not None:
         log.close()
@@ -296,16 +316,25 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
 def validate_and_save(model: InstancePredictionModel, val: SimBEVDataset, run: RunConfig, step: int,
                       optimizer: torch.optim.Optimizer, scheduler: torch.optim.lr_scheduler.LRScheduler,
                       data_cfg: DatasetConfig, ctx: distributed.Context, ckpt_path: Path, log: Any,
-                      amp: bool) -> dict[str, Any]:  # fmt: skip
-    """Validation IoU/VPQ (all of val at the last step) into metrics.jsonl, then the checkpoint (rank 0)."""
+                      amp: bool, criterion: nn.Module, best: dict[str, Any]) -> dict[str, Any]:  # fmt: skip
+    """Validation IoU/VPQ and losses (all of val at the last step) into metrics.jsonl, `best` updated, then the
+    checkpoint (rank 0)."""
     limit = None if step == run.train.steps else run.train.val_samples
+
+    def val_losses(outputs: dict[str, Any], batch: dict[str, Any]) -> dict[str, torch.Tensor]:
+        total, terms = losses_of_outputs(outputs, criterion, batch, run)
+        return {"loss": total, **terms}
+
     result = evaluate_model(model, val, device=ctx.device, threshold=run.model.mask_threshold, limit=limit, amp=amp,
-                            progress=False)  # fmt: skip
-    log.write(json.dumps({"step": step, "split": "val", **_scores(result)}) + "\n")
+                            progress=False, loss_fn=val_losses)  # fmt: skip
+    score = (result["vpq_near"] + result["vpq_far"]) / 2
+    if score > best["score"]:
+        best.update(step=step, score=score)
+    log.write(json.dumps({"step": step, "split": "val", **_scores(result), **result["losses"]}) + "\n")
     log.flush()
     state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
              "step": step, "config": to_dict(run), "data_config": to_dict(data_cfg), "world_size": ctx.world_size,
-             "rng": {"torch": torch.get_rng_state()}}  # fmt: skip
+             "rng": {"torch": torch.get_rng_state()}, "best": dict(best)}  # fmt: skip
     save_checkpoint(ckpt_path, state)
     return result
 

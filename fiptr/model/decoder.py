@@ -2,7 +2,9 @@
 box heads per layer (iterative box refinement), and per-frame mask heads that dot each query with F_t.
 
 The per-frame modules (a query MLP and a context CNN per t) are separate unless `share_mask_heads`, the
-paper's ablation. Only the last layer's queries make masks, as in the released code.
+paper's ablation. Only the last layer's queries make masks, as in the released code. Box heads, the reference
+chain and the mask logits run in fp32 under autocast: a bf16 reference point in [0, 1] moves in steps of up to
+0.4 m over a 100 m range, and its inverse sigmoid is coarser still.
 """
 
 from __future__ import annotations
@@ -14,7 +16,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from fiptr.model.attention import DeformableAttention
-from fiptr.model.box_coder import CODE_SIZE
+from fiptr.model.box_coder import CODE_SIZE, BEVRange, centre_to_metres
+from fiptr.model.position import sine_positional_encoding
 
 
 def inverse_sigmoid(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
@@ -106,17 +109,23 @@ class MaskHead(nn.Module):
         self.context = ContextCNN(embed_dim)
 
     def forward(self, queries: torch.Tensor, bev: torch.Tensor) -> torch.Tensor:
-        """queries [B, Q, C], bev [B, C, H, W] -> mask logits [B, Q, H, W]."""
-        return torch.einsum("bqc,bchw->bqhw", self.mlp(queries), self.context(bev))
+        """queries [B, Q, C], bev [B, C, H, W] -> mask logits [B, Q, H, W] (fp32 whatever the autocast)."""
+        context = self.context(bev)  # (B, C, H, W), the convolutions under autocast
+        with torch.autocast(bev.device.type, enabled=False):
+            return torch.einsum("bqc,bchw->bqhw", self.mlp(queries.float()), context.float())
 
 
 class InstanceMasksDecoder(nn.Module):
     """Instance queries -> per-layer class/box predictions and per-frame masks.
 
     forward(features [B, T, C, H, W]) returns
-        pred_logits [B, Q, K], pred_boxes [B, Q, 10] (last layer; cx, cy normalised to [0, 1]),
+        pred_logits [B, Q, K], pred_boxes [B, Q, 10] (last layer; box codes, centres in metres over `bev_range`),
         aux_outputs: list (layers - 1) of {"pred_logits", "pred_boxes"},
         pred_masks [B, Q, T, H, W] logits.
+
+    `bev_hw` is (H, W) of the features; `f0_positional` adds a fixed sine positional encoding to F0 where the
+    decoder reads it (cross-attention values and the t = 0 mask head; not in the released code, whose camera F0 is
+    not translation invariant; fiptr.model.position says why the oracle track needs it).
     """
 
     def __init__(
@@ -130,12 +139,23 @@ class InstanceMasksDecoder(nn.Module):
         heads: int,
         points: int,
         ffn_dim: int,
+        bev_hw: tuple[int, int],
+        bev_range: BEVRange,
         dropout: float = 0.1,
         share_mask_heads: bool = False,
+        f0_positional: bool = True,
     ) -> None:
         super().__init__()
         self.query_embed = nn.Embedding(num_queries, 2 * embed_dim)  # (pos, content) halves
         self.reference = nn.Linear(embed_dim, 2)
+        # Deformable DETR's init: PyTorch's default keeps the first reference points within a few metres of the
+        # grid's centre (none reached its outer 10 m after 1,000 steps on small)
+        nn.init.xavier_uniform_(self.reference.weight)
+        nn.init.zeros_(self.reference.bias)
+        self.bev_range = bev_range
+        self.f0_pos: torch.Tensor | None  # (1, C, H, W), not saved: it follows from bev_hw
+        pos = sine_positional_encoding(*bev_hw, embed_dim)[None] if f0_positional else None
+        self.register_buffer("f0_pos", pos, persistent=False)
         layer = DecoderLayer(embed_dim=embed_dim, heads=heads, points=points, ffn_dim=ffn_dim, dropout=dropout)
         self.layers = nn.ModuleList(copy.deepcopy(layer) for _ in range(layers))
         self.heads = nn.ModuleList(DetectionHeads(embed_dim=embed_dim, num_classes=num_classes) for _ in range(layers))
@@ -149,16 +169,22 @@ class InstanceMasksDecoder(nn.Module):
         B, T, C, H, W = features.shape
         if T != self.frames:
             raise ValueError(f"decoder expects {self.frames} frames of BEV features, got {T}")
-        f0 = features[:, 0]
+        if self.f0_pos is not None and self.f0_pos.shape[-2:] != (H, W):
+            raise ValueError(f"decoder was built for a {tuple(self.f0_pos.shape[-2:])} BEV map, got {(H, W)}")
+        f0 = features[:, 0] if self.f0_pos is None else features[:, 0] + self.f0_pos.to(features.dtype)
         pos, query = self.query_embed.weight.unsqueeze(0).expand(B, -1, -1).split(C, dim=-1)  # (B, Q, C) each
-        reference = self.reference(pos).sigmoid()  # (B, Q, 2) normalised (x, y)
+        device = features.device.type
+        with torch.autocast(device, enabled=False):
+            reference = self.reference(pos.float()).sigmoid()  # (B, Q, 2) normalised (x, y)
         per_layer = []
         for layer, head in zip(self.layers, self.heads):
             query = layer(query, pos, reference, f0)
-            logits, reg = head(query)  # (B, Q, K), (B, Q, 10)
-            centre = (reg[..., :2] + inverse_sigmoid(reference)).sigmoid()
-            boxes = torch.cat([centre, reg[..., 2:]], dim=-1)
+            with torch.autocast(device, enabled=False):
+                logits, reg = head(query.float())  # (B, Q, K), (B, Q, 10)
+                centre = (reg[..., :2] + inverse_sigmoid(reference)).sigmoid()  # (B, Q, 2) normalised
+                boxes = torch.cat([centre_to_metres(centre, self.bev_range), reg[..., 2:]], dim=-1)
             per_layer.append({"pred_logits": logits, "pred_boxes": boxes})
             reference = centre.detach()  # iterative refinement; no gradient through the reference chain
-        masks = torch.stack([head(query, features[:, t]) for t, head in enumerate(self.mask_heads)], dim=2)
+        frames = [f0] + [features[:, t] for t in range(1, T)]
+        masks = torch.stack([head(query, frames[t]) for t, head in enumerate(self.mask_heads)], dim=2)
         return {**per_layer[-1], "aux_outputs": per_layer[:-1], "pred_masks": masks}

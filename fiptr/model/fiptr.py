@@ -109,20 +109,19 @@ def build_model(cfg: ModelConfig, data: DatasetConfig) -> InstancePredictionMode
         decoder=InstanceMasksDecoder(
             embed_dim=cfg.embed_dim, num_queries=d.queries, num_classes=len(CLASSES), frames=T_out + 1,
             layers=d.layers, heads=d.heads, points=d.points, ffn_dim=d.ffn_dim, dropout=d.dropout,
-            share_mask_heads=d.share_mask_heads,
+            share_mask_heads=d.share_mask_heads, bev_hw=(grid.H // s, grid.W // s),
+            bev_range=(grid.x_min_m, grid.x_max_m, grid.y_min_m, grid.y_max_m), f0_positional=d.f0_positional,
         ),
         bev_stride=s,
         bev_seg_channels=cfg.embed_dim if cfg.loss.bev_seg > 0 and cfg.encoder.input == "cameras" else 0,
     )  # fmt: skip
 
 
-def build_targets(batch: dict[str, Any], grid: BEVGrid) -> list[dict[str, torch.Tensor]]:
+def build_targets(batch: dict[str, Any]) -> list[dict[str, torch.Tensor]]:
     """Per sample: labels [G], boxes [G, 10] (codes), masks [G, T, H, W] bool (instance == id at each t)."""
     targets = []
     for b, ids in enumerate(batch["instance_ids"]):
         instance = batch["instance"][b]  # (T, H, W)
         masks = instance.unsqueeze(0) == ids.to(instance.device).view(-1, 1, 1, 1)  # (G, T, H, W)
-        targets.append(
-            {"labels": batch["labels"][b], "boxes": encode_boxes(batch["boxes"][b].float(), grid), "masks": masks}
-        )
+        targets.append({"labels": batch["labels"][b], "boxes": encode_boxes(batch["boxes"][b].float()), "masks": masks})
     return targets

@@ -10,7 +10,6 @@ import torch
 from torch import Tensor
 
 from fiptr.model.box_coder import decode_boxes
-from simdata.geometry import BEVGrid
 
 
 def predict_instances(pred_logits: Tensor, pred_masks: Tensor, threshold: float = 0.3) -> Tensor:
@@ -35,22 +34,19 @@ def predict_instances(pred_logits: Tensor, pred_masks: Tensor, threshold: float 
     return torch.where(best > threshold, query + 1, torch.zeros_like(query))
 
 
-def decode_detections(
-    pred_logits: Tensor, pred_boxes: Tensor, grid: BEVGrid, score_threshold: float = 0.0
-) -> list[dict[str, Tensor]]:
+def decode_detections(pred_logits: Tensor, pred_boxes: Tensor, score_threshold: float = 0.0) -> list[dict[str, Tensor]]:
     """One detection per query (its best class), kept where its score exceeds `score_threshold`.
 
     Args:
         pred_logits: (B, Q, K) class logits.
-        pred_boxes: (B, Q, 10) box codes.
-        grid: the BEV grid the codes are normalised over.
+        pred_boxes: (B, Q, 10) box codes (fiptr.model.box_coder).
     Returns:
         B dicts, detections sorted by decreasing score: "boxes" (D, 9) (x, y, z, l, w, h, yaw, vx, vy) in metres
         and m/s in the present ego frame, "scores" (D,), "labels" (D,) int64, "queries" (D,) int64 query index.
     """
     probs = pred_logits.float().sigmoid()  # (B, Q, K)
     scores, labels = probs.max(-1)  # (B, Q) each
-    boxes = decode_boxes(pred_boxes.float(), grid)  # (B, Q, 9)
+    boxes = decode_boxes(pred_boxes.float())  # (B, Q, 9)
     out = []
     for b in range(pred_logits.shape[0]):
         keep = torch.nonzero(scores[b] > score_threshold).flatten()  # (D,)

@@ -153,7 +153,7 @@ def test_a_tiny_fipTR_with_the_bevformer_encoder_lowers_its_loss(tmp_path):
     losses = []
     for _ in range(10):
         out = model(batch)
-        terms = criterion(out, build_targets(batch, ds.grid), flow=batch["flow"][:, 1:],
+        terms = criterion(out, build_targets(batch), flow=batch["flow"][:, 1:],
                           flow_mask=batch["flow_mask"][:, 1:])  # fmt: skip
         total = weighted_sum(terms, cfg.loss)
         optimizer.zero_grad()

@@ -115,7 +115,7 @@ def test_dense_model_outputs_and_gradients_everywhere(dataset, predictor):
     out = model(batch)  # on the label grid, though the predictor and heads run at bev_stride 2
     assert out["seg_logits"].shape == (2, 5, 80, 80) and out["offset"].shape == (2, 5, 2, 80, 80)
     assert out["pred_flow"].shape == (2, 4, 2, 80, 80) and model.instances(out).shape == (2, 5, 80, 80)
-    total, _ = compute_losses(model, criterion, batch, dataset, run, amp=False)
+    total, _ = compute_losses(model, criterion, batch, run, amp=False)
     total.backward()
     assert not [n for n, p in model.named_parameters() if p.grad is None]
 
@@ -126,10 +126,10 @@ def test_dense_model_overfits_one_batch(dataset):
     model = build_model(run.model, dataset.config)
     criterion = build_training_criterion(run, dataset.grid.resolution_m)
     batch = collate([dataset[0]])
-    _, first = compute_losses(model, criterion, batch, dataset, run, amp=False)
+    _, first = compute_losses(model, criterion, batch, run, amp=False)
     optimizer = torch.optim.Adam(model.parameters(), lr=2e-3)
     for _ in range(30):
-        total, terms = compute_losses(model, criterion, batch, dataset, run, amp=False)
+        total, terms = compute_losses(model, criterion, batch, run, amp=False)
         optimizer.zero_grad()
         total.backward()
         optimizer.step()

@@ -70,7 +70,7 @@ def train_cli(data, out, *, procs, batch_size):
                           capture_output=True, text=True, timeout=600)  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
     records = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    return [r for r in records if "loss" in r], done.stdout
+    return [r for r in records if "grad_norm" in r], done.stdout
 
 
 def test_two_gloo_processes_train_like_one_with_the_same_global_batch(data, tmp_path):

@@ -9,7 +9,6 @@ import torch
 
 from fiptr.model.box_coder import encode_boxes
 from fiptr.model.inference import decode_detections, predict_instances
-from simdata.geometry import BEVGrid
 
 
 def logit(p: float) -> float:
@@ -56,13 +55,12 @@ def test_no_queries_give_background():
 
 
 def test_decode_detections_keeps_scored_queries_sorted_and_decodes_boxes():
-    grid = BEVGrid(-50.0, 50.0, -50.0, 50.0, 1.0)
     boxes = torch.tensor([[10.0, -5.0, 0.8, 4.5, 1.9, 1.6, 0.3, 2.0, 0.0], [0.0, 0.0, 1.0, 10.0, 2.5, 3.0, -1.0, 0, 0]])
-    codes = encode_boxes(boxes, grid)[None].repeat(1, 2, 1)[:, [0, 1, 0]]  # (1, 3, 10): queries 0 and 2 equal
+    codes = encode_boxes(boxes)[None].repeat(1, 2, 1)[:, [0, 1, 0]]  # (1, 3, 10): queries 0 and 2 equal
     logits = torch.tensor([[[logit(0.4), -9.0, -9.0], [-9.0, -9.0, logit(0.95)], [logit(0.05), -9.0, -9.0]]])
-    (det,) = decode_detections(logits, codes, grid, score_threshold=0.3)
+    (det,) = decode_detections(logits, codes, score_threshold=0.3)
     assert det["queries"].tolist() == [1, 0]
     assert det["labels"].tolist() == [2, 0]
     assert det["scores"].tolist() == pytest.approx([0.95, 0.4])
     torch.testing.assert_close(det["boxes"], boxes[[1, 0]], atol=1e-5, rtol=1e-5)
-    assert len(decode_detections(logits, codes, grid, score_threshold=0.99)[0]["boxes"]) == 0
+    assert len(decode_detections(logits, codes, score_threshold=0.99)[0]["boxes"]) == 0

@@ -42,7 +42,7 @@ def model_cfg(input_="cameras", **loss):
 def losses_of(model, cfg, batch, grid):
     out = model(batch)
     criterion = build_criterion(cfg.matcher, cfg.loss, num_classes=len(CLASSES))
-    terms = criterion(out, build_targets(batch, grid), flow=batch["flow"][:, 1:], flow_mask=batch["flow_mask"][:, 1:])
+    terms = criterion(out, build_targets(batch), flow=batch["flow"][:, 1:], flow_mask=batch["flow_mask"][:, 1:])
     if "depth_logits" in out:
         from fiptr.model.encoder import depth_loss
 
@@ -110,12 +110,24 @@ def test_bev_stride_predicts_on_a_coarser_grid_and_returns_label_grid_outputs(da
 
 
 def test_shared_mask_heads_are_one_module():
-    kwargs = dict(embed_dim=16, num_queries=4, num_classes=3, frames=5, layers=2, heads=4, points=2, ffn_dim=32)
+    kwargs = dict(
+        embed_dim=16,
+        num_queries=4,
+        num_classes=3,
+        frames=5,
+        layers=2,
+        heads=4,
+        points=2,
+        ffn_dim=32,
+        bev_hw=(6, 7),
+        bev_range=(-50.0, 50.0, -40.0, 30.0),
+    )
     shared = InstanceMasksDecoder(**kwargs, share_mask_heads=True)
     separate = InstanceMasksDecoder(**kwargs)
     n = sum(p.numel() for p in shared.mask_heads[0].parameters())
     assert sum(p.numel() for p in separate.parameters()) - sum(p.numel() for p in shared.parameters()) == 4 * n
     out = shared(torch.randn(2, 5, 16, 6, 7))
     assert out["pred_masks"].shape == (2, 4, 5, 6, 7)
-    # boxes' centres are normalised reference points: inside (0, 1)
-    assert ((out["pred_boxes"][..., :2] > 0) & (out["pred_boxes"][..., :2] < 1)).all()
+    # boxes' centres are reference points in metres: inside the BEV range
+    x, y = out["pred_boxes"][..., 0], out["pred_boxes"][..., 1]
+    assert ((x > -50) & (x < 50) & (y > -40) & (y < 30)).all()

@@ -34,11 +34,14 @@ def test_training_writes_metrics_and_a_weights_only_checkpoint(data, tmp_path):
     run = run_cfg(steps=4, val_every=2)
     train(run, data, tmp_path / "run", progress=False)
     records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
-    steps = [r for r in records if "loss" in r]
+    steps = [r for r in records if "grad_norm" in r]
     assert [r["step"] for r in steps] == [1, 2, 3, 4]
     assert all(r["loss"] > 0 and "loss_mask" in r for r in steps)
     vals = [r for r in records if r.get("split") == "val"]
     assert [r["step"] for r in vals] == [2, 4] and all(0 <= r["vpq_far"] <= 1 for r in vals)
+    # the validation loss, beside the training loss: the same terms, weighted the same way
+    assert all(r["loss"] > 0 and r.keys() >= steps[0].keys() - {"grad_norm", "lr", "samples_per_s", "elapsed_s"}
+               for r in vals)  # fmt: skip
     state = load_checkpoint(tmp_path / "run" / "checkpoint.pt")  # weights_only=True inside
     assert state["step"] == 4
     model, loaded = model_from_checkpoint(state)
@@ -47,7 +50,7 @@ def test_training_writes_metrics_and_a_weights_only_checkpoint(data, tmp_path):
 
 def losses_by_step(run_dir):
     records = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    return [(r["step"], r["loss"], r["grad_norm"]) for r in records if "loss" in r]
+    return [(r["step"], r["loss"], r["grad_norm"]) for r in records if "grad_norm" in r]
 
 
 @pytest.mark.parametrize("kill_at", ["after_checkpoint", "between_checkpoints"])
@@ -207,3 +210,36 @@ def test_damaged_or_foreign_checkpoints_are_named(data, tmp_path, capsys):
     state["config"]["model"]["embed_dim"] = 16
     with pytest.raises(ValueError, match="weights do not fit its config"):
         model_from_checkpoint(state)
+
+
+def test_patience_stops_at_the_plateau_and_a_resumed_run_remembers_the_best(data, tmp_path, monkeypatch):
+    # validation VPQ (mean of near and far) by step: best at step 2, then no gain
+    vpq = {1: 0.1, 2: 0.3, 3: 0.3, 4: 0.2, 5: 0.9}
+    real = train_module.evaluate_model
+
+    def scripted(model, dataset, **kwargs):
+        result = real(model, dataset, **{**kwargs, "limit": 1})
+        step = len(calls) + 1
+        calls.append(step)
+        return {**result, "vpq_near": vpq[step], "vpq_far": vpq[step]}
+
+    calls: list[int] = []
+    monkeypatch.setattr(train_module, "evaluate_model", scripted)
+    run = run_cfg(steps=5, val_every=1)
+    run = dataclasses.replace(run, train=dataclasses.replace(run.train, patience=2))
+    train(run, data, tmp_path / "run", progress=False)
+    records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert records[-1] == {"step": 4, "stopped": "plateau", "best": {"step": 2, "score": 0.3}}
+    assert max(r["step"] for r in records if "grad_norm" in r) == 4  # step 5 (and its 0.9) never came
+    assert load_checkpoint(tmp_path / "run" / "checkpoint.pt")["best"] == {"step": 2, "score": 0.3}
+
+    # a run killed after step 3's checkpoint resumes with the best of step 2 and stops at step 4 all the same
+    calls.clear()
+    short = dataclasses.replace(run, train=dataclasses.replace(run.train, patience=0))
+    monkeypatch.setattr(train_module, "check_resumable", lambda *a: None)  # patience 0 -> 2 is the only change
+    train(dataclasses.replace(short, train=dataclasses.replace(short.train, steps=3)), data, tmp_path / "again",
+          progress=False)  # fmt: skip
+    calls[:] = [1, 2, 3]
+    train(run, data, tmp_path / "again", resume=True, progress=False)
+    records = [json.loads(line) for line in (tmp_path / "again" / "metrics.jsonl").read_text().splitlines()]
+    assert records[-1]["stopped"] == "plateau" and records[-1]["step"] == 4

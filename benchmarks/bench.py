@@ -227,10 +227,12 @@ def resolved_run(cmd: list[str]) -> tuple[RunConfig, str]:
 def find_identical_run(root: Path, cmd: list[str], *, preset: str,
                        digest: str) -> tuple[Path, dict[str, Any]] | None:  # fmt: skip
     """A finished run of any suite under `root` (the suites' common parent) that trained exactly what `cmd`
-    would: its record's config (the checkpoint's) reads back as the same RunConfig, seed and steps included, on a
-    dataset of digest `digest` (`simdata.storage.dataset_digest` of `cmd`'s dataset) and the same device. The
+    would: its record's config (the checkpoint's) reads back as the same RunConfig, seed and steps included, of the
+    same model revision, on a dataset of digest `digest` (`simdata.storage.dataset_digest` of `cmd`'s dataset) and
+    the same device. The
     default model is an entry of every ablation suite; training is deterministic, so it is trained once. Records
     without that identity are never reused."""
+    from fiptr.model import MODEL_REVISION
     from fiptr.train import same_config
 
     run, device = resolved_run(cmd)
@@ -241,6 +243,7 @@ def find_identical_run(root: Path, cmd: list[str], *, preset: str,
         if (
             found.get("data_digest") == digest
             and found.get("device") == device
+            and found.get("model_revision", 1) == MODEL_REVISION
             and same_config(found.get("config"), run)
         ):
             return path, found
@@ -291,11 +294,13 @@ def train_and_score(entry: Entry, seed: int, *, cmd: list[str], data: Path, dige
 
 
 def run_identity(run_dir: Path, digest: str, device: str) -> dict[str, Any]:
-    """What a run trained, for reuse by other suites: its checkpoint's config, the dataset digest, the device."""
+    """What a run trained, for reuse by other suites: its checkpoint's config and model revision, the dataset
+    digest, the device."""
     from fiptr.train import CHECKPOINT, load_checkpoint
 
-    config = load_checkpoint(run_dir / CHECKPOINT)["config"]
-    return {"config": config, "data_digest": digest, "device": device}
+    state = load_checkpoint(run_dir / CHECKPOINT)
+    return {"config": state["config"], "model_revision": state["model_revision"], "data_digest": digest,
+            "device": device}  # fmt: skip
 
 
 def score_checkpoint(checkpoint: Path, data: Path, device: str) -> dict[str, Any]:

@@ -66,7 +66,7 @@ def measure(run: RunConfig, data: Path, batch_size: int, steps: int) -> dict[str
     cameras = run.model.encoder.input == "cameras"
     ds = SimBEVDataset(data, "train", cameras=cameras, verify=False)
     model = build_model(run.model, ds.config)
-    criterion = build_training_criterion(run, ds.grid.resolution_m)
+    criterion = build_training_criterion(run, ds.grid)
     optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
     batch = collate([ds[i * 7 % len(ds)] for i in range(batch_size)])
     amp = run.train.amp == "bf16"

@@ -101,19 +101,21 @@ def cmd_show(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     return 0
 
 
-def cmd_eval(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from fiptr.evaluate import evaluate
+def open_checkpoint(args: argparse.Namespace, parser: argparse.ArgumentParser) -> dict[str, Any]:
+    """The checkpoint of --checkpoint, or a one-line error naming the flag."""
+    from fiptr.train import load_checkpoint
+
+    try:
+        return load_checkpoint(args.checkpoint)
+    except (FileNotFoundError, ValueError) as e:
+        fail(parser, f"--checkpoint: {e}")
+
+
+def open_split(args: argparse.Namespace, parser: argparse.ArgumentParser, state: dict[str, Any] | None) -> Any:
+    """--split of --data, with images when the checkpoint's model reads cameras; a one-line error if it is empty."""
     from simdata.dataset import SimBEVDataset
-    from simdata.storage import DatasetError, write_json_atomic
+    from simdata.storage import DatasetError
 
-    state = None
-    if args.checkpoint is not None:
-        from fiptr.train import load_checkpoint
-
-        try:
-            state = load_checkpoint(args.checkpoint)
-        except (FileNotFoundError, ValueError) as e:
-            fail(parser, f"--checkpoint: {e}")
     cameras = state is not None and state["config"]["model"]["encoder"]["input"] == "cameras"
     try:
         ds = SimBEVDataset(args.data, args.split, cameras=cameras)
@@ -121,15 +123,30 @@ def cmd_eval(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         fail(parser, str(e))
     if len(ds) == 0:
         fail(parser, f"--split {args.split}: {args.data} has no samples in this split")
+    return ds
+
+
+def model_for(args: argparse.Namespace, parser: argparse.ArgumentParser, state: dict[str, Any], ds: Any) -> Any:
+    """The checkpoint's (model, run config) on --device, once its data fits the split's."""
+    from fiptr.train import check_data_compatible, model_from_checkpoint
+
+    try:
+        check_data_compatible(state, ds.manifest["config"], args.checkpoint, args.data)
+        return model_from_checkpoint(state, args.device)
+    except ValueError as e:
+        fail(parser, f"--checkpoint: {e}")
+
+
+def cmd_eval(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from fiptr.evaluate import evaluate
+    from simdata.storage import write_json_atomic
+
+    state = open_checkpoint(args, parser) if args.checkpoint is not None else None
+    ds = open_split(args, parser, state)
     if state is not None:
         from fiptr.evaluate import evaluate_model
-        from fiptr.train import check_data_compatible, model_from_checkpoint
 
-        try:
-            check_data_compatible(state, ds.manifest["config"], args.checkpoint, args.data)
-            model, run = model_from_checkpoint(state, args.device)
-        except ValueError as e:
-            fail(parser, f"--checkpoint: {e}")
+        model, run = model_for(args, parser, state, ds)
         name = str(args.checkpoint)
         result = evaluate_model(model, ds, device=args.device, threshold=run.model.mask_threshold,
                                 amp=run.train.amp == "bf16", progress=not args.quiet)  # fmt: skip
@@ -144,6 +161,36 @@ def cmd_eval(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(args.out, result)
     print(format_scores(Path(name).parent.name or name, result))
+    return 0
+
+
+def cmd_diagnose(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from fiptr.diagnose import diagnose_model
+    from fiptr.diagnose_picture import diagnosis_picture
+    from simdata.show import write_png
+    from simdata.storage import write_json_atomic
+
+    state = open_checkpoint(args, parser)
+    ds = open_split(args, parser, state)
+    model, run = model_for(args, parser, state, ds)
+    out = args.out or args.checkpoint.with_name(f"diagnosis_{args.split}.json")
+    result = diagnose_model(model, ds, threshold=run.model.mask_threshold, device=args.device, limit=args.limit,
+                            amp=run.train.amp == "bf16", progress=not args.quiet)  # fmt: skip
+    result = {**result, "checkpoint": str(args.checkpoint), "step": state["step"], "data": str(args.data),
+              "split": args.split}  # fmt: skip
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out, result)
+    title = f"{args.checkpoint} (step {state['step']}), {args.split} split"
+    write_png(out.with_suffix(".png"), diagnosis_picture(result, title))
+    far = result["outcomes"]["far"]
+    shares = {o: sum(far[t][o] for t in far) / max(sum(far[t]["instances"] for t in far), 1)
+              for o in ("matched", "merged", "fragmented", "poor_overlap", "under_threshold", "missed")}  # fmt: skip
+    print(format_scores(Path(args.checkpoint).parent.name, {**result["scores"], "samples": result["samples"]}))
+    print("far, all frames: " + ", ".join(f"{o.replace('_', ' ')} {100 * v:.1f} %" for o, v in shares.items()))
+    print(
+        f"preferred mask threshold {result['preferred_threshold']:g} (used {result['threshold']:g}); "
+        f"wrote {out} and {out.with_suffix('.png')}"
+    )
     return 0
 
 
@@ -278,6 +325,20 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
     p.add_argument("--out", type=Path, required=True, help="metrics JSON to write")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_eval)
+
+    p = subs["diagnose"] = sub.add_parser(
+        "diagnose",
+        help="why a checkpoint scores what it scores: per frame and range, matched / merged / fragmented / "
+        "missed instances, false positives, scores, centre error, the best mask threshold (JSON and PNG)",
+    )
+    p.add_argument("--checkpoint", type=Path, required=True, help="RUN/checkpoint.pt written by fiptr train")
+    p.add_argument("--data", type=Path, required=True)
+    p.add_argument("--split", choices=("train", "val", "test"), default="val")
+    p.add_argument("--limit", type=positive_int, help="the first N samples of the split (default: all)")
+    p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
+    p.add_argument("--out", type=Path, help="JSON to write, the PNG beside it (default: RUN/diagnosis_SPLIT.json)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_diagnose)
 
     p = subs["train"] = sub.add_parser("train", help="train FipTR")
     p.add_argument("--data", type=Path, required=True, help="dataset folder (fiptr generate)")

@@ -88,6 +88,9 @@ class DecoderConfig:
     # Not in the released code: a fixed sine positional encoding added to F0 where the decoder reads it. Without
     # it, oracle-bev F0 is translation invariant and one query's mask covers identical cars far apart.
     f0_positional: bool = True
+    # Not in the paper, a convergence aid: start the queries at the peaks of an objectness heatmap on F0 (two-stage
+    # query selection, fiptr.model.query_selection) instead of at learned reference points.
+    query_selection: bool = False
 
 
 @dataclass(frozen=True)
@@ -119,6 +122,7 @@ class LossConfig:
     # encoder trained from scratch, where the set losses reach F0 only through matched queries. Camera track
     # only (the oracle-bev input is that occupancy); 0 = no head.
     bev_seg: float = 0.0
+    objectness: float = 1.0  # the heatmap of decoder.query_selection (no term without it)
     aux: bool = True  # detection losses on the earlier decoder layers
 
     def __post_init__(self) -> None:

@@ -28,10 +28,12 @@ from tqdm import tqdm
 from fiptr import distributed
 from fiptr.config import RunConfig
 from fiptr.evaluate import evaluate_model
+from fiptr.model import MODEL_REVISION
 from fiptr.model.fiptr import InstancePredictionModel, build_model, build_targets
 from fiptr.model.losses import bev_segmentation_loss, build_criterion, weighted_sum
 from simdata.config import CLASSES, DatasetConfig, differing_fields, from_dict, to_dict
 from simdata.dataset import SimBEVDataset, collate
+from simdata.geometry import BEVGrid
 from simdata.storage import write_text_atomic
 
 CHECKPOINT = "checkpoint.pt"
@@ -94,16 +96,17 @@ def to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
     return {k: [x.to(device) for x in v] if isinstance(v, list) else v.to(device) for k, v in batch.items()}
 
 
-def build_training_criterion(run: RunConfig, resolution_m: float) -> nn.Module:
-    """FipTR's SetCriterion, or the dense baseline's DenseCriterion (its sigma in cells of `resolution_m`)."""
+def build_training_criterion(run: RunConfig, grid: BEVGrid) -> nn.Module:
+    """FipTR's SetCriterion, or the dense baseline's DenseCriterion (its sigma in cells of the grid's)."""
     m = run.model
     if m.kind == "dense":
         from fiptr.baselines.dense import DenseCriterion
 
         d = m.dense
-        return DenseCriterion(sigma_cells=d.centre_sigma_m / resolution_m, seg_pos_weight=d.seg_pos_weight,
+        return DenseCriterion(sigma_cells=d.centre_sigma_m / grid.resolution_m, seg_pos_weight=d.seg_pos_weight,
                               top_k_ratio=d.seg_top_k_ratio)  # fmt: skip
-    return build_criterion(m.matcher, m.loss, num_classes=len(CLASSES))
+    return build_criterion(m.matcher, m.loss, num_classes=len(CLASSES),
+                           bev_range=(grid.x_min_m, grid.x_max_m, grid.y_min_m, grid.y_max_m))  # fmt: skip
 
 
 def compute_losses(
@@ -188,6 +191,10 @@ def load_checkpoint(path: Path, device: torch.device | str = "cpu") -> dict[str,
     missing = [k for k in ("model", "config", "data_config", "step") if not isinstance(state, dict) or k not in state]
     if missing:
         raise ValueError(f"{path}: not a fiptr checkpoint (no {missing[0]!r} entry)")
+    revision = state.get("model_revision", 1)
+    if revision != MODEL_REVISION:
+        raise ValueError(f"{path}: written by fiptr's model revision {revision}, whose weights mean something "
+                         f"else than revision {MODEL_REVISION}'s (fiptr.model.MODEL_REVISION); retrain it")  # fmt: skip
     return state
 
 
@@ -229,7 +236,7 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
     data_cfg: DatasetConfig = ds.config
     dev = ctx.device
     model = build_model(run.model, data_cfg).to(dev)
-    criterion = build_training_criterion(run, ds.grid.resolution_m).to(dev)
+    criterion = build_training_criterion(run, ds.grid).to(dev)
     optimizer = torch.optim.AdamW(model.parameters(), lr=run.train.lr, weight_decay=run.train.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, run))
     step = 0
@@ -334,7 +341,7 @@ def validate_and_save(model: InstancePredictionModel, val: SimBEVDataset, run: R
     log.flush()
     state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
              "step": step, "config": to_dict(run), "data_config": to_dict(data_cfg), "world_size": ctx.world_size,
-             "rng": {"torch": torch.get_rng_state()}, "best": dict(best)}  # fmt: skip
+             "rng": {"torch": torch.get_rng_state()}, "best": dict(best), "model_revision": MODEL_REVISION}  # fmt: skip
     save_checkpoint(ckpt_path, state)
     return result
 

@@ -18,6 +18,7 @@ from torch import nn
 from fiptr.model.attention import DeformableAttention
 from fiptr.model.box_coder import CODE_SIZE, BEVRange, centre_to_metres
 from fiptr.model.position import sine_positional_encoding
+from fiptr.model.query_selection import QuerySelection
 
 
 def inverse_sigmoid(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
@@ -121,11 +122,13 @@ class InstanceMasksDecoder(nn.Module):
     forward(features [B, T, C, H, W]) returns
         pred_logits [B, Q, K], pred_boxes [B, Q, 10] (last layer; box codes, centres in metres over `bev_range`),
         aux_outputs: list (layers - 1) of {"pred_logits", "pred_boxes"},
-        pred_masks [B, Q, T, H, W] logits.
+        pred_masks [B, Q, T, H, W] logits,
+        and with query_selection objectness_logits [B, H, W] (fiptr.model.query_selection).
 
     `bev_hw` is (H, W) of the features; `f0_positional` adds a fixed sine positional encoding to F0 where the
     decoder reads it (cross-attention values and the t = 0 mask head; not in the released code, whose camera F0 is
-    not translation invariant; fiptr.model.position says why the oracle track needs it).
+    not translation invariant; fiptr.model.position says why the oracle track needs it). `query_selection` starts
+    the queries at the peaks of an objectness heatmap on F0 instead of at learned reference points.
     """
 
     def __init__(
@@ -144,18 +147,24 @@ class InstanceMasksDecoder(nn.Module):
         dropout: float = 0.1,
         share_mask_heads: bool = False,
         f0_positional: bool = True,
+        query_selection: bool = False,
     ) -> None:
         super().__init__()
-        self.query_embed = nn.Embedding(num_queries, 2 * embed_dim)  # (pos, content) halves
-        self.reference = nn.Linear(embed_dim, 2)
-        # Deformable DETR's init: PyTorch's default keeps the first reference points within a few metres of the
-        # grid's centre (none reached its outer 10 m after 1,000 steps on small)
-        nn.init.xavier_uniform_(self.reference.weight)
-        nn.init.zeros_(self.reference.bias)
+        self.selection = QuerySelection(embed_dim=embed_dim, num_queries=num_queries) if query_selection else None
+        self.reference: nn.Linear | None = None
+        if self.selection is None:
+            self.query_embed = nn.Embedding(num_queries, 2 * embed_dim)  # (pos, content) halves
+            self.reference = nn.Linear(embed_dim, 2)
+            # Deformable DETR's init: PyTorch's default keeps the first reference points within a few metres of the
+            # grid's centre (none reached its outer 10 m after 1,000 steps on small)
+            nn.init.xavier_uniform_(self.reference.weight)
+            nn.init.zeros_(self.reference.bias)
+        else:
+            self.query_embed = nn.Embedding(num_queries, embed_dim)  # content only: positions come from F0's peaks
         self.bev_range = bev_range
-        self.f0_pos: torch.Tensor | None  # (1, C, H, W), not saved: it follows from bev_hw
-        pos = sine_positional_encoding(*bev_hw, embed_dim)[None] if f0_positional else None
-        self.register_buffer("f0_pos", pos, persistent=False)
+        self.f0_positional = f0_positional
+        self.bev_pos: torch.Tensor  # (1, C, H, W), not saved: it follows from bev_hw
+        self.register_buffer("bev_pos", sine_positional_encoding(*bev_hw, embed_dim)[None], persistent=False)
         layer = DecoderLayer(embed_dim=embed_dim, heads=heads, points=points, ffn_dim=ffn_dim, dropout=dropout)
         self.layers = nn.ModuleList(copy.deepcopy(layer) for _ in range(layers))
         self.heads = nn.ModuleList(DetectionHeads(embed_dim=embed_dim, num_classes=num_classes) for _ in range(layers))
@@ -169,13 +178,19 @@ class InstanceMasksDecoder(nn.Module):
         B, T, C, H, W = features.shape
         if T != self.frames:
             raise ValueError(f"decoder expects {self.frames} frames of BEV features, got {T}")
-        if self.f0_pos is not None and self.f0_pos.shape[-2:] != (H, W):
-            raise ValueError(f"decoder was built for a {tuple(self.f0_pos.shape[-2:])} BEV map, got {(H, W)}")
-        f0 = features[:, 0] if self.f0_pos is None else features[:, 0] + self.f0_pos.to(features.dtype)
-        pos, query = self.query_embed.weight.unsqueeze(0).expand(B, -1, -1).split(C, dim=-1)  # (B, Q, C) each
+        if self.bev_pos.shape[-2:] != (H, W):
+            raise ValueError(f"decoder was built for a {tuple(self.bev_pos.shape[-2:])} BEV map, got {(H, W)}")
+        f0 = features[:, 0] + self.bev_pos.to(features.dtype) if self.f0_positional else features[:, 0]
         device = features.device.type
-        with torch.autocast(device, enabled=False):
-            reference = self.reference(pos.float()).sigmoid()  # (B, Q, 2) normalised (x, y)
+        extra: dict[str, torch.Tensor] = {}
+        if self.selection is None:
+            assert self.reference is not None
+            pos, query = self.query_embed.weight.unsqueeze(0).expand(B, -1, -1).split(C, dim=-1)  # (B, Q, C) each
+            with torch.autocast(device, enabled=False):
+                reference = self.reference(pos.float()).sigmoid()  # (B, Q, 2) normalised (x, y)
+        else:
+            query = self.query_embed.weight.unsqueeze(0).expand(B, -1, -1)  # (B, Q, C)
+            extra["objectness_logits"], reference, pos = self.selection(f0, self.bev_pos)
         per_layer = []
         for layer, head in zip(self.layers, self.heads):
             query = layer(query, pos, reference, f0)
@@ -187,4 +202,4 @@ class InstanceMasksDecoder(nn.Module):
             reference = centre.detach()  # iterative refinement; no gradient through the reference chain
         frames = [f0] + [features[:, t] for t in range(1, T)]
         masks = torch.stack([head(query, frames[t]) for t, head in enumerate(self.mask_heads)], dim=2)
-        return {**per_layer[-1], "aux_outputs": per_layer[:-1], "pred_masks": masks}
+        return {**per_layer[-1], "aux_outputs": per_layer[:-1], "pred_masks": masks, **extra}

@@ -14,7 +14,7 @@ from fiptr.model.box_coder import encode_boxes
 from fiptr.model.conv_predictors import CNNFuturePredictor, RNNFuturePredictor
 from fiptr.model.decoder import InstanceMasksDecoder
 from fiptr.model.encoder import build_encoder
-from fiptr.model.inference import predict_instances
+from fiptr.model.inference import predict_instances, score_weighted_masks
 from fiptr.model.predictor import FlowAwareBEVPredictor
 from simdata.config import CLASSES, DatasetConfig
 from simdata.geometry import BEVGrid
@@ -27,8 +27,13 @@ class InstancePredictionModel(nn.Module):
     encoder: nn.Module
     predictor: nn.Module
     bev_stride: int
+    thresholded = True  # whether `instances` reads its threshold (the dense post-processing has its own)
 
     def instances(self, out: dict[str, Any], threshold: float = 0.3) -> torch.Tensor:
+        raise NotImplementedError
+
+    def foreground_probability(self, out: dict[str, Any]) -> torch.Tensor:
+        """[B, T, H, W] the probability a cell holds a vehicle, before any threshold (for fiptr diagnose)."""
         raise NotImplementedError
 
 
@@ -74,6 +79,10 @@ class FipTR(InstancePredictionModel):
         """Instance ids [B, T, H, W] of forward's outputs: no post-processing (fiptr.model.inference)."""
         return predict_instances(out["pred_logits"].float(), out["pred_masks"].float(), threshold)
 
+    def foreground_probability(self, out: dict[str, Any]) -> torch.Tensor:
+        """max_q score_q * sigmoid(mask_q): what inference thresholds."""
+        return score_weighted_masks(out["pred_logits"], out["pred_masks"]).amax(1)
+
 
 def build_predictor(cfg: ModelConfig, bev_hw: tuple[int, int], future_frames: int) -> nn.Module:
     """The future predictor cfg.predictor.kind names; forward(F0 [B, C, H, W]) -> {"features", "flow"}."""
@@ -111,6 +120,7 @@ def build_model(cfg: ModelConfig, data: DatasetConfig) -> InstancePredictionMode
             layers=d.layers, heads=d.heads, points=d.points, ffn_dim=d.ffn_dim, dropout=d.dropout,
             share_mask_heads=d.share_mask_heads, bev_hw=(grid.H // s, grid.W // s),
             bev_range=(grid.x_min_m, grid.x_max_m, grid.y_min_m, grid.y_max_m), f0_positional=d.f0_positional,
+            query_selection=d.query_selection,
         ),
         bev_stride=s,
         bev_seg_channels=cfg.embed_dim if cfg.loss.bev_seg > 0 and cfg.encoder.input == "cameras" else 0,

@@ -12,6 +12,14 @@ from torch import Tensor
 from fiptr.model.box_coder import decode_boxes
 
 
+def score_weighted_masks(pred_logits: Tensor, pred_masks: Tensor) -> Tensor:
+    """P[b, q, t] = s_q * sigmoid(mask logit of q at t), s_q the max over classes of sigmoid(class logit).
+
+    pred_logits (B, Q, K), pred_masks (B, Q, T, H, W) logits -> (B, Q, T, H, W) fp32."""
+    scores = pred_logits.float().sigmoid().amax(-1)  # (B, Q)
+    return scores[:, :, None, None, None] * pred_masks.float().sigmoid()
+
+
 def predict_instances(pred_logits: Tensor, pred_masks: Tensor, threshold: float = 0.3) -> Tensor:
     """Instance id maps from class and mask logits.
 
@@ -28,9 +36,7 @@ def predict_instances(pred_logits: Tensor, pred_masks: Tensor, threshold: float 
     B, Q, T, H, W = pred_masks.shape
     if Q == 0:
         return torch.zeros((B, T, H, W), dtype=torch.int64, device=pred_masks.device)
-    scores = pred_logits.float().sigmoid().amax(-1)  # (B, Q)
-    prob = scores[:, :, None, None, None] * pred_masks.float().sigmoid()  # (B, Q, T, H, W)
-    best, query = prob.max(dim=1)  # (B, T, H, W) each
+    best, query = score_weighted_masks(pred_logits, pred_masks).max(dim=1)  # (B, T, H, W) each
     return torch.where(best > threshold, query + 1, torch.zeros_like(query))
 
 

@@ -21,8 +21,9 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from fiptr.config import MASK_LOSSES, LossConfig, MatcherConfig
-from fiptr.model.box_coder import CODE_WEIGHTS
+from fiptr.model.box_coder import CODE_WEIGHTS, BEVRange
 from fiptr.model.matcher import FutureInstanceMatcher, Indices, build_matcher
+from fiptr.model.query_selection import objectness_loss, objectness_targets
 
 Matcher = Callable[[dict[str, Tensor], list[dict[str, Tensor]]], Indices]
 CountMean = Callable[[Tensor], Tensor]  # a per-rank count -> its mean over ranks
@@ -72,7 +73,9 @@ class SetCriterion(nn.Module):
     loss_cls, loss_box: focal classification over all queries and classes / L1 box code (matched queries);
     loss_mask, loss_dice: per-cell focal (or BCE) and dice on the matched queries' masks over all T frames;
     loss_flow: smooth L1 on the backward flow, foreground and background means apart, summed over steps;
-    loss_cls_{i}, loss_box_{i}: the detection terms of auxiliary decoder layer i, with its own matching.
+    loss_cls_{i}, loss_box_{i}: the detection terms of auxiliary decoder layer i, with its own matching;
+    loss_objectness: with two-stage query selection, CenterNet's focal loss of the objectness heatmap (needs
+        `bev_range`, the range the box centres and the heatmap cover).
     Mask terms need "pred_masks"; the flow term needs "pred_flow" and a flow target; absent inputs give no key.
     """
 
@@ -89,6 +92,7 @@ class SetCriterion(nn.Module):
         focal_alpha: float = 0.25,
         focal_gamma: float = 2.0,
         dice_eps: float = 1.0,
+        bev_range: BEVRange | None = None,
     ) -> None:
         super().__init__()
         if mask_loss not in MASK_LOSSES:
@@ -108,6 +112,7 @@ class SetCriterion(nn.Module):
         self.focal_alpha = focal_alpha
         self.focal_gamma = focal_gamma
         self.dice_eps = dice_eps
+        self.bev_range = bev_range
         self.register_buffer("code_weights", torch.tensor(code_weights, dtype=torch.float32), persistent=False)
         self.last_indices: Indices = []  # the final layer's matches of the latest forward, for inspection
 
@@ -210,6 +215,13 @@ class SetCriterion(nn.Module):
             if flow_mask is None:
                 raise ValueError("a flow target needs its flow_mask (which cells are foreground)")
             losses["loss_flow"] = self.loss_flow(outputs["pred_flow"], flow, flow_mask, count_mean)
+        if "objectness_logits" in outputs:
+            if self.bev_range is None:
+                raise ValueError("the objectness loss needs the criterion's bev_range")
+            logits = outputs["objectness_logits"]  # (B, H, W)
+            heat = objectness_targets([t["boxes"][:, :2].to(logits.device) for t in targets], self.bev_range,
+                                      tuple(logits.shape[-2:]))  # fmt: skip
+            losses["loss_objectness"] = objectness_loss(logits, heat, num)
         for i, aux in enumerate(outputs.get("aux_outputs", [])):
             aux_indices = self.aux_matcher(aux, targets)
             # the same normaliser as the last layer: every layer sees the same instances
@@ -234,6 +246,7 @@ _WEIGHT_FIELDS = {
     "loss_flow": "flow",
     "loss_depth": "depth",
     "loss_bev_seg": "bev_seg",
+    "loss_objectness": "objectness",
 }
 
 
@@ -273,6 +286,8 @@ def bev_segmentation_loss(logits: Tensor, occupied: Tensor, count_mean: CountMea
     return bce + dice.sum() / samples
 
 
-def build_criterion(matcher_cfg: MatcherConfig, loss_cfg: LossConfig, *, num_classes: int) -> SetCriterion:
+def build_criterion(matcher_cfg: MatcherConfig, loss_cfg: LossConfig, *, num_classes: int,
+                    bev_range: BEVRange | None = None) -> SetCriterion:  # fmt: skip
     """The criterion from the config: future instance matching on the last layer, detection-only on aux layers."""
-    return SetCriterion(num_classes=num_classes, matcher=build_matcher(matcher_cfg), mask_loss=loss_cfg.mask_loss)
+    return SetCriterion(num_classes=num_classes, matcher=build_matcher(matcher_cfg), mask_loss=loss_cfg.mask_loss,
+                        bev_range=bev_range)  # fmt: skip

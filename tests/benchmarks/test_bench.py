@@ -11,6 +11,7 @@ from benchmarks.bench import run_suite
 from benchmarks.plots import seed0_checkpoint
 from benchmarks.suites import SUITES, Entry, Suite
 from fiptr.cli import main
+from fiptr.model import MODEL_REVISION
 from simdata.config import PRESETS as DATA_PRESETS
 from simdata.storage import dataset_digest, read_manifest, write_json_atomic
 
@@ -122,8 +123,11 @@ def test_a_run_another_suite_finished_with_the_same_config_is_reused_not_retrain
     cmd = bench_module.train_command(ablation.entries[0], 0, preset="tiny", data=data, run_dir=tmp_path,
                                      device="cpu", steps=2)  # fmt: skip
     source = tmp_path / "main" / "runs" / "fiptr-oracle-bev" / "seed0" / "record.json"
-    for field, value in (("data_digest", "0" * 64), ("device", "cuda"), ("config", None)):  # another dataset, ...
-        write_json_atomic(source, {**first, field: value})  # ... device, or a record from before configs were kept
+    # another dataset, device, model revision (or a record from before revisions were kept), or a record from before
+    # configs were kept
+    assert first["model_revision"] == MODEL_REVISION
+    for field, value in (("data_digest", "0" * 64), ("device", "cuda"), ("model_revision", None), ("config", None)):
+        write_json_atomic(source, {k: v for k, v in {**first, field: value}.items() if v is not None})
         assert bench_module.find_identical_run(tmp_path, cmd, preset="tiny", digest=first["data_digest"]) is None
     write_json_atomic(source, {**first, "metrics": {**first["metrics"], "iou_near": 0.5}})  # rescored since
     reported = run_suite(ablation, preset="tiny", out=tmp_path / "ablation", progress=False, report_only=True)

@@ -110,7 +110,7 @@ def test_dense_model_outputs_and_gradients_everywhere(dataset, predictor):
     torch.manual_seed(0)
     run = dense_run(predictor)
     model = build_model(run.model, dataset.config)
-    criterion = build_training_criterion(run, dataset.grid.resolution_m)
+    criterion = build_training_criterion(run, dataset.grid)
     batch = collate([dataset[i] for i in range(2)])
     out = model(batch)  # on the label grid, though the predictor and heads run at bev_stride 2
     assert out["seg_logits"].shape == (2, 5, 80, 80) and out["offset"].shape == (2, 5, 2, 80, 80)
@@ -124,7 +124,7 @@ def test_dense_model_overfits_one_batch(dataset):
     torch.manual_seed(0)
     run = dense_run("cnn")
     model = build_model(run.model, dataset.config)
-    criterion = build_training_criterion(run, dataset.grid.resolution_m)
+    criterion = build_training_criterion(run, dataset.grid)
     batch = collate([dataset[0]])
     _, first = compute_losses(model, criterion, batch, run, amp=False)
     optimizer = torch.optim.Adam(model.parameters(), lr=2e-3)

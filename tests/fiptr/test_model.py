@@ -30,18 +30,19 @@ def batch_of(dataset, n=2):
     return collate([dataset[i] for i in range(n)])
 
 
-def model_cfg(input_="cameras", **loss):
+def model_cfg(input_="cameras", query_selection=False, **loss):
     cfg = PRESETS["tiny"].model
     return dataclasses.replace(
         cfg,
         encoder=dataclasses.replace(cfg.encoder, input=input_, depth_supervision=input_ == "cameras"),
+        decoder=dataclasses.replace(cfg.decoder, query_selection=query_selection),
         loss=dataclasses.replace(cfg.loss, **loss),
     )
 
 
 def losses_of(model, cfg, batch, grid):
     out = model(batch)
-    criterion = build_criterion(cfg.matcher, cfg.loss, num_classes=len(CLASSES))
+    criterion = build_criterion(cfg.matcher, cfg.loss, num_classes=len(CLASSES), bev_range=(-50.0, 50.0, -50.0, 50.0))
     terms = criterion(out, build_targets(batch), flow=batch["flow"][:, 1:], flow_mask=batch["flow_mask"][:, 1:])
     if "depth_logits" in out:
         from fiptr.model.encoder import depth_loss
@@ -55,10 +56,10 @@ def losses_of(model, cfg, batch, grid):
     return out, terms, weighted_sum(terms, cfg.loss)
 
 
-@pytest.mark.parametrize("input_", ["cameras", "oracle-bev"])
-def test_forward_shapes_and_every_parameter_gets_a_gradient(dataset, input_):
+@pytest.mark.parametrize("input_, query_selection", [("cameras", False), ("oracle-bev", False), ("oracle-bev", True)])
+def test_forward_shapes_and_every_parameter_gets_a_gradient(dataset, input_, query_selection):
     torch.manual_seed(0)
-    cfg = model_cfg(input_, bev_seg=1.0)
+    cfg = model_cfg(input_, query_selection, bev_seg=1.0)
     model = build_model(cfg, dataset.config)
     assert (model.bev_seg_head is not None) == (input_ == "cameras")  # oracle-bev's input is that occupancy
     batch = batch_of(dataset)
@@ -69,6 +70,7 @@ def test_forward_shapes_and_every_parameter_gets_a_gradient(dataset, input_):
     assert out["pred_masks"].shape == (B, Q, T, H, W)
     assert out["pred_flow"].shape == (B, 4, 2, H, W)
     assert ("bev_seg_logits" in out) == (input_ == "cameras") and terms.keys() >= {"loss_flow", "loss_dice"}
+    assert ("loss_objectness" in terms) == query_selection
     assert len(out["aux_outputs"]) == cfg.decoder.layers - 1
     assert torch.isfinite(total)
     total.backward()

@@ -210,6 +210,12 @@ def test_damaged_or_foreign_checkpoints_are_named(data, tmp_path, capsys):
     state["config"]["model"]["embed_dim"] = 16
     with pytest.raises(ValueError, match="weights do not fit its config"):
         model_from_checkpoint(state)
+    # a checkpoint of the model before its box centres were coded in metres: the same config, other weights
+    state = load_checkpoint(run_dir / "checkpoint.pt")
+    del state["model_revision"]
+    torch.save(state, tmp_path / "old.pt")
+    with pytest.raises(ValueError, match="model revision 1, whose weights mean something else than revision 2"):
+        load_checkpoint(tmp_path / "old.pt")
 
 
 def test_patience_stops_at_the_plateau_and_a_resumed_run_remembers_the_best(data, tmp_path, monkeypatch):

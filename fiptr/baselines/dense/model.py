@@ -44,6 +44,8 @@ class DenseBaseline(InstancePredictionModel):
     pred_flow [B, T_out, 2, H, W] (backward flow of t = 1..T_out, cells), log_vars [4] (the loss weights' s_i),
     and for the camera track depth_logits; T = T_out + 1 frames, on the label grid."""
 
+    thresholded = False  # foreground is p > 0.5, FIERY's
+
     def __init__(self, *, encoder: nn.Module, predictor: nn.Module, embed_dim: int, bev_stride: int,
                  dense: DenseConfig) -> None:  # fmt: skip
         super().__init__()
@@ -73,3 +75,7 @@ class DenseBaseline(InstancePredictionModel):
     def instances(self, out: dict[str, Any], threshold: float = 0.3) -> Tensor:
         """Instance ids [B, T, H, W] by post-processing (`threshold` is FipTR's; the dense model uses p > 0.5)."""
         return predict_dense_instances(out, self.dense)
+
+    def foreground_probability(self, out: dict[str, Any]) -> Tensor:
+        """sigmoid of the segmentation head, which the post-processing thresholds at 0.5."""
+        return out["seg_logits"].float().sigmoid()

@@ -1,0 +1,110 @@
+"""Learning curves of training runs: the training loss (a running mean) beside the validation loss, and
+validation IoU and VPQ near and far, against the step; one row of panels per run, and a table per run.
+
+    python -m benchmarks.curves RUN [RUN ...] --out DIR   # writes DIR/curves.png and DIR/CURVES.md
+
+A run is a `fiptr train` folder (its metrics.jsonl); its name in the pictures is the folder's name.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fiptr.charts import lines
+from simdata.show import write_png
+from simdata.storage import write_text_atomic
+
+SMOOTH_STEPS = 250  # the training loss is a mean over this many steps back: one logged batch is noisy
+
+
+def read_curve(run: Path) -> dict[str, Any]:
+    """metrics.jsonl -> {"train": [step rows], "val": [validation rows], "stopped": row or None, "minutes"}."""
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    train = [r for r in rows if "grad_norm" in r]
+    minutes, last = 0.0, 0.0
+    for r in train:  # elapsed_s restarts at each --resume
+        minutes += max(r["elapsed_s"] - last, 0) if r["elapsed_s"] >= last else r["elapsed_s"]
+        last = r["elapsed_s"]
+    stopped = next((r for r in rows if "stopped" in r), None)
+    return {"train": train, "val": [r for r in rows if r.get("split") == "val"], "stopped": stopped,
+            "minutes": minutes / 60}  # fmt: skip
+
+
+def smoothed_loss(train: list[dict[str, Any]], at: list[int]) -> list[float]:
+    """The mean training loss of the logged steps in (s - SMOOTH_STEPS, s], for each step s of `at`."""
+    steps = np.array([r["step"] for r in train])
+    loss = np.array([r["loss"] for r in train])
+    out = []
+    for s in at:
+        window = loss[(steps > s - SMOOTH_STEPS) & (steps <= s)]
+        out.append(float(window.mean()) if len(window) else math.nan)
+    return out
+
+
+def curves_picture(curves: dict[str, dict[str, Any]]) -> np.ndarray:
+    rows = []
+    for name, c in curves.items():
+        val_steps = [r["step"] for r in c["val"]]
+        train_steps = [r["step"] for r in c["train"]][:: max(len(c["train"]) // 100, 1)]
+        train_loss = smoothed_loss(c["train"], train_steps)
+        val_loss = [r.get("loss", math.nan) for r in c["val"]]
+        every = [v for v in train_loss + val_loss if math.isfinite(v)] or [0.0, 1.0]
+        lo, hi = min(every), max(every)
+        ticks = val_steps[:: max(len(val_steps) // 6, 1)] or [0]
+        panels = [lines(f"{name}: loss (train: mean of {SMOOTH_STEPS} steps)",
+                        {"train": (train_steps, train_loss), "val": (val_steps, val_loss)}, hi, ticks=ticks,
+                        bottom=min(lo, 0.0))]  # fmt: skip
+        marks = {"best": c["stopped"]["best"]["step"]} if c["stopped"] else None
+        for metric in ("vpq", "iou"):
+            series = {f"{metric.upper()} {r}": (val_steps, [100 * v[f"{metric}_{r}"] for v in c["val"]])
+                      for r in ("near", "far")}  # fmt: skip
+            panels.append(lines(f"{name}: validation {metric.upper()} (%)", series, 100.0, marks, ticks))
+        rows.append(np.hstack(panels))
+    return np.vstack(rows)
+
+
+def curves_table(curves: dict[str, dict[str, Any]]) -> str:
+    out = []
+    for name, c in curves.items():
+        val_steps = [r["step"] for r in c["val"]]
+        train_loss = smoothed_loss(c["train"], val_steps)
+        status = (f"stopped at step {c['stopped']['step']}: no gain for the last evaluations since step "
+                  f"{c['stopped']['best']['step']}" if c["stopped"] else "not stopped")  # fmt: skip
+        out += [f"### {name}", "", f"{status}; {c['minutes']:.0f} min of training on the recorded machine.", "",
+                "| step | train loss | val loss | IoU near | IoU far | VPQ near | VPQ far |",
+                "|---|---|---|---|---|---|---|"]  # fmt: skip
+        for r, tl in zip(c["val"], train_loss):
+            vl = r.get("loss", math.nan)
+            out.append(f"| {r['step']} | {tl:.3f} | {vl:.3f} | " + " | ".join(
+                f"{100 * r[k]:.1f}" for k in ("iou_near", "iou_far", "vpq_near", "vpq_far")) + " |")  # fmt: skip
+        if c["val"]:
+            best = max(c["val"], key=lambda r: statistics.fmean([r["vpq_near"], r["vpq_far"]]))
+            out += ["", f"Best validation VPQ (mean of near and far) at step {best['step']}.", ""]
+    return "\n".join(out) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("runs", type=Path, nargs="+", help="fiptr train folders (with metrics.jsonl)")
+    p.add_argument("--out", type=Path, required=True, help="folder for curves.png and CURVES.md")
+    args = p.parse_args(argv)
+    missing = [str(r) for r in args.runs if not (r / "metrics.jsonl").is_file()]
+    if missing:
+        p.error(f"no metrics.jsonl in {', '.join(missing)}")
+    curves = {run.name: read_curve(run) for run in args.runs}
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_png(args.out / "curves.png", curves_picture(curves))
+    write_text_atomic(args.out / "CURVES.md", "# Learning curves\n\n" + curves_table(curves))
+    print(f"wrote {args.out / 'curves.png'} and {args.out / 'CURVES.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,77 @@
+"""Small charts drawn with OpenCV (which the project has anyway): panels with stacked bars or lines, for the
+diagnosis picture and the learning curves."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+SIZE = (300, 230)  # (width, height) of one panel
+SERIES = ((31, 119, 180), (214, 39, 40), (44, 160, 44), (148, 103, 189))  # RGB, matplotlib's first four
+FONT = cv2.FONT_HERSHEY_SIMPLEX
+BOX = (38, 24, SIZE[0] - 8, SIZE[1] - 30)  # plot area (x0, y0, x1, y1) inside a panel
+
+
+def panel(title: str) -> np.ndarray:
+    """An empty panel of SIZE with its title and the frame of its plot area."""
+    img = np.full((SIZE[1], SIZE[0], 3), 255, np.uint8)
+    cv2.putText(img, title, (6, 15), FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    x0, y0, x1, y1 = BOX
+    cv2.rectangle(img, (x0, y0), (x1, y1), (200, 200, 200), 1)
+    return img
+
+
+def _y_axis(img: np.ndarray, top: float, bottom: float = 0.0) -> None:
+    _, y0, _, y1 = BOX
+    for k in range(5):
+        v = bottom + (top - bottom) * k / 4
+        y = int(y1 - (y1 - y0) * k / 4)
+        cv2.putText(img, f"{v:.3g}", (2, y + 4), FONT, 0.3, (90, 90, 90), 1, cv2.LINE_AA)
+
+
+def stacked_bars(title: str, columns: list[str], stacks: list[list[float]], colours: list[tuple[int, ...]],
+                 top: float, notes: list[str] | None = None) -> np.ndarray:  # fmt: skip
+    """One bar per column, stacks[column] the heights of its parts (bottom first) on a 0..top axis."""
+    img = panel(title)
+    x0, y0, x1, y1 = BOX
+    _y_axis(img, top)
+    width = (x1 - x0) / max(len(columns), 1)
+    for i, (name, parts) in enumerate(zip(columns, stacks)):
+        left, right, base = int(x0 + width * (i + 0.15)), int(x0 + width * (i + 0.85)), 0.0
+        for value, colour in zip(parts, colours):
+            ya, yb = (int(y1 - (y1 - y0) * min(v / max(top, 1e-9), 1)) for v in (base, base + value))
+            cv2.rectangle(img, (left, yb), (right, ya), tuple(int(c) for c in colour), -1)
+            base += value
+        cv2.putText(img, name, (left, y1 + 13), FONT, 0.33, (60, 60, 60), 1, cv2.LINE_AA)
+        if notes:
+            cv2.putText(img, notes[i], (left, y1 + 25), FONT, 0.28, (60, 60, 60), 1, cv2.LINE_AA)
+    return img
+
+
+def lines(title: str, series: dict[str, tuple[list[float], list[float]]], top: float,
+          marks: dict[str, float] | None = None, ticks: list[float] | None = None,
+          bottom: float = 0.0) -> np.ndarray:  # fmt: skip
+    """Lines of (xs, ys) on bottom..top, with a legend, x ticks (default: the first series' xs) and vertical marks
+    named by `marks`."""
+    img = panel(title)
+    x0, y0, x1, y1 = BOX
+    _y_axis(img, top, bottom)
+    every = [x for xs, _ in series.values() for x in xs] or [0.0, 1.0]
+    lo, hi = min(every), max(every)
+    xs = ticks if ticks is not None else next(iter(series.values()))[0]
+
+    def px(x: float) -> int:
+        return int(x0 + (x1 - x0) * (x - lo) / max(hi - lo, 1e-9))
+
+    for x in xs:
+        cv2.putText(img, f"{x:g}", (px(x) - 8, y1 + 13), FONT, 0.28, (90, 90, 90), 1, cv2.LINE_AA)
+    for k, (name, x) in enumerate((marks or {}).items()):
+        cv2.line(img, (px(x), y0), (px(x), y1), (160, 160, 160), 1)
+        cv2.putText(img, name, (px(x) + 2, y0 + 12 + 11 * k), FONT, 0.3, (90, 90, 90), 1, cv2.LINE_AA)
+    for k, (name, (sx, ys)) in enumerate(series.items()):
+        colour = SERIES[k % len(SERIES)]
+        share = [min(max((y - bottom) / max(top - bottom, 1e-9), 0), 1) for y in ys]
+        pts = np.array([(px(x), int(y1 - (y1 - y0) * v)) for x, v in zip(sx, share)], np.int32)
+        cv2.polylines(img, [pts], False, colour, 2, cv2.LINE_AA)
+        cv2.putText(img, name, (x1 - 90, y0 + 12 + 11 * k), FONT, 0.32, colour, 1, cv2.LINE_AA)
+    return img

@@ -1,0 +1,73 @@
+"""The picture of a `fiptr diagnose` result: what became of the ground truth per frame (near, far), the false
+positives by area, the scores of matched and unmatched instances, and VPQ against the mask threshold."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import cv2
+import numpy as np
+
+from fiptr.charts import FONT, SERIES, SIZE, lines, panel, stacked_bars
+from fiptr.diagnose import OUTCOMES
+
+COLOURS = {  # RGB; matched green, the failures warm to cold
+    "matched": (44, 160, 44), "merged": (214, 39, 40), "fragmented": (255, 127, 14),
+    "poor_overlap": (188, 189, 34), "under_threshold": (31, 119, 180), "missed": (127, 127, 127),
+}  # fmt: skip
+
+
+def diagnosis_picture(result: dict[str, Any], title: str = "") -> np.ndarray:
+    """[H, W, 3] RGB: two rows of panels and a legend."""
+    panels = []
+    for name in ("near", "far"):
+        per_t = result["outcomes"][name]
+        frames = sorted(per_t, key=int)
+        stacks = [[per_t[t][o] / max(per_t[t]["instances"], 1) for o in OUTCOMES] for t in frames]
+        notes = [f"n={per_t[t]['instances']} sw={per_t[t]['switched']}" for t in frames]
+        panels.append(stacked_bars(f"ground truth, {name}: share by outcome", [f"t={t}" for t in frames], stacks,
+                                   [COLOURS[o] for o in OUTCOMES], 1.0, notes))  # fmt: skip
+    fp = result["false_positives_by_area_m2"]["far"]
+    frames = sorted(fp, key=int)
+    bins = list(fp[frames[0]])
+    stacks = [[float(fp[t][b]) / max(result["samples"], 1) for b in bins] for t in frames]
+    top = max((sum(s) for s in stacks), default=1.0) or 1.0
+    panels.append(stacked_bars("false positives per sample, far (area m2)", [f"t={t}" for t in frames], stacks,
+                               list(SERIES), top))  # fmt: skip
+    first_row = np.hstack(panels)
+
+    centres = [(a + b) / 2 for a, b in zip(result["score_bins"], result["score_bins"][1:])]
+    histograms = {f"{k} inst.": (centres, _share(v)) for k, v in result["instance_scores"]["far"].items()}
+    histograms.update({f"{k} queries": (centres, _share(v)) for k, v in result.get("query_scores", {}).items()})
+    second = [lines("scores (share per bin), far, t = 0..4", histograms, 1.0)]
+    sweep = result["threshold_sweep"]
+    xs = sorted(float(k) for k in sweep)
+    series = {f"VPQ {r}": (xs, [100 * sweep[f"{x:g}"][f"vpq_{r}"] for x in xs]) for r in ("near", "far")}
+    second.append(lines("VPQ (%) vs mask threshold", series, 100.0,
+                        {"used": result["threshold"], "best": result["preferred_threshold"]}))  # fmt: skip
+    text = panel("summary")
+    rows = [f"samples {result['samples']}"]
+    rows += [f"VPQ {r} {100 * result['scores'][f'vpq_{r}']:.1f}  IoU {100 * result['scores'][f'iou_{r}']:.1f}"
+             for r in ("near", "far")]  # fmt: skip
+    if "centre_error_m" in result and result["centre_error_m"].get("matched"):
+        c = result["centre_error_m"]
+        rows.append(f"centre error m: median {c['median']:.2f} p90 {c['p90']:.2f}")
+    if "detection" in result:
+        rows.append(f"box mAP {100 * result['detection']['map']:.1f}")
+    for k, row in enumerate(rows):
+        cv2.putText(text, row, (10, 44 + 18 * k), FONT, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
+    second.append(text)
+    legend = np.full((22, 3 * SIZE[0], 3), 255, np.uint8)
+    x = 8
+    for o in OUTCOMES:
+        cv2.rectangle(legend, (x, 6), (x + 12, 16), COLOURS[o], -1)
+        cv2.putText(legend, o.replace("_", " "), (x + 16, 16), FONT, 0.36, (0, 0, 0), 1, cv2.LINE_AA)
+        x += 24 + 8 * len(o)
+    head = np.full((22, 3 * SIZE[0], 3), 255, np.uint8)
+    cv2.putText(head, title, (8, 16), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.vstack([head, first_row, legend, np.hstack(second)])
+
+
+def _share(counts: list[int]) -> list[float]:
+    total = max(sum(counts), 1)
+    return [c / total for c in counts]

@@ -9,7 +9,7 @@ import numpy as np
 SIZE = (300, 230)  # (width, height) of one panel
 SERIES = ((31, 119, 180), (214, 39, 40), (44, 160, 44), (148, 103, 189))  # RGB, matplotlib's first four
 FONT = cv2.FONT_HERSHEY_SIMPLEX
-BOX = (38, 24, SIZE[0] - 8, SIZE[1] - 30)  # plot area (x0, y0, x1, y1) inside a panel
+BOX = (38, 24, SIZE[0] - 8, SIZE[1] - 34)  # plot area (x0, y0, x1, y1) inside a panel
 
 
 def panel(title: str) -> np.ndarray:
@@ -30,8 +30,10 @@ def _y_axis(img: np.ndarray, top: float, bottom: float = 0.0) -> None:
 
 
 def stacked_bars(title: str, columns: list[str], stacks: list[list[float]], colours: list[tuple[int, ...]],
-                 top: float, notes: list[str] | None = None) -> np.ndarray:  # fmt: skip
-    """One bar per column, stacks[column] the heights of its parts (bottom first) on a 0..top axis."""
+                 top: float, notes: list[str] | None = None,
+                 legend: list[str] | None = None) -> np.ndarray:  # fmt: skip
+    """One bar per column, stacks[column] the heights of its parts (bottom first) on a 0..top axis; `notes` go
+    under the columns (a newline makes a second line), `legend` names the parts."""
     img = panel(title)
     x0, y0, x1, y1 = BOX
     _y_axis(img, top)
@@ -43,8 +45,11 @@ def stacked_bars(title: str, columns: list[str], stacks: list[list[float]], colo
             cv2.rectangle(img, (left, yb), (right, ya), tuple(int(c) for c in colour), -1)
             base += value
         cv2.putText(img, name, (left, y1 + 13), FONT, 0.33, (60, 60, 60), 1, cv2.LINE_AA)
-        if notes:
-            cv2.putText(img, notes[i], (left, y1 + 25), FONT, 0.28, (60, 60, 60), 1, cv2.LINE_AA)
+        for k, line in enumerate(notes[i].split("\n") if notes else []):
+            cv2.putText(img, line, (left, y1 + 22 + 8 * k), FONT, 0.26, (60, 60, 60), 1, cv2.LINE_AA)
+    for k, (name, colour) in enumerate(zip(legend or [], colours)):
+        cv2.rectangle(img, (x0 + 6, y0 + 6 + 12 * k), (x0 + 14, y0 + 14 + 12 * k), tuple(int(c) for c in colour), -1)
+        cv2.putText(img, name, (x0 + 18, y0 + 14 + 12 * k), FONT, 0.3, (60, 60, 60), 1, cv2.LINE_AA)
     return img
 
 

@@ -1,5 +1,5 @@
 """`fiptr demo`, the README's main job: generate the tiny dataset, score the reference predictors, train FipTR
-for about a minute on the camera track, score it, draw."""
+for about a minute on the perfect-perception track, score it, draw, and say what the numbers mean."""
 
 from __future__ import annotations
 
@@ -9,7 +9,16 @@ from pathlib import Path
 from simdata.config import PRESETS, to_dict
 from simdata.storage import MANIFEST
 
-DEMO_STEPS = 150  # about a minute on two cores: enough to see the loss fall, not to learn the task
+DEMO_STEPS = 400  # about a minute on two cores
+# The tiny preset with its predictor and decoder on 2-cell blocks and a higher learning rate: in 400 steps FipTR
+# finds most present vehicles (test VPQ near ~6, IoU near ~10 on this project's CPU), where the camera track's
+# 150 steps of the first demo scored 0 (no query score cleared the mask threshold).
+DEMO_SETS = ("train.lr=1e-3", "model.bev_stride=2")
+EXPLANATION = """\
+What the numbers mean (IoU: vehicle cells; VPQ: instances tracked with their ids, t = 0..4; near 30 m, far 100 m):
+  static and constant-velocity read the true present boxes (constant-velocity also their true velocities), so
+  they score 100 at t = 0; FipTR reads only the true past occupancy (the oracle-bev track), after a minute of
+  training on {train} samples. Trained longer on the small preset it reaches the scores of the README's tables."""
 
 
 def run_demo(out: Path, *, workers: int = 2, steps: int = DEMO_STEPS) -> int:
@@ -40,17 +49,17 @@ def run_demo(out: Path, *, workers: int = 2, steps: int = DEMO_STEPS) -> int:
     picture = show_sample(data, 0, out / "sample.png", split="test")
     print(f"      wrote {picture}: cameras, BEV instances (future faded) and backward flow")
 
-    import dataclasses
-
     from fiptr.cli import main as cli_main
-    from fiptr.config import PRESETS as RUN_PRESETS
+    from fiptr.config import resolve_run_config
     from fiptr.train import train
 
     run_dir = out / "fiptr"
-    print(f"[3/4] training FipTR (tiny preset, camera track) for {steps} steps into {run_dir}")
-    run = RUN_PRESETS["tiny"]
-    run = dataclasses.replace(run, train=dataclasses.replace(run.train, steps=steps, val_every=steps))
+    print(f"[3/4] training FipTR (tiny preset, oracle-bev track) for {steps} steps into {run_dir}")
+    sets = [*DEMO_SETS, f"train.steps={steps}", f"train.val_every={steps}"]
+    run = resolve_run_config("tiny", input="oracle-bev", sets=sets)
     train(run, data, run_dir, resume=(run_dir / "checkpoint.pt").exists())
     print("[4/4] scoring it on the test split")
-    return cli_main(["eval", "--data", str(data), "--checkpoint", str(run_dir / "checkpoint.pt"),
+    code = cli_main(["eval", "--data", str(data), "--checkpoint", str(run_dir / "checkpoint.pt"),
                      "--out", str(out / "eval_fiptr.json"), "--pictures", "2", "--quiet"])  # fmt: skip
+    print(EXPLANATION.format(train=len(SimBEVDataset(data, "train", cameras=False))))
+    return code

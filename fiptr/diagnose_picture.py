@@ -18,13 +18,13 @@ COLOURS = {  # RGB; matched green, the failures warm to cold
 
 
 def diagnosis_picture(result: dict[str, Any], title: str = "") -> np.ndarray:
-    """[H, W, 3] RGB: two rows of panels and a legend."""
+    """[H, W, 3] RGB: two rows of panels and a legend ("sw" under a bar: the matches under a switched id)."""
     panels = []
     for name in ("near", "far"):
         per_t = result["outcomes"][name]
         frames = sorted(per_t, key=int)
         stacks = [[per_t[t][o] / max(per_t[t]["instances"], 1) for o in OUTCOMES] for t in frames]
-        notes = [f"n={per_t[t]['instances']} sw={per_t[t]['switched']}" for t in frames]
+        notes = [f"n={per_t[t]['instances']}\nsw={per_t[t]['switched']}" for t in frames]
         panels.append(stacked_bars(f"ground truth, {name}: share by outcome", [f"t={t}" for t in frames], stacks,
                                    [COLOURS[o] for o in OUTCOMES], 1.0, notes))  # fmt: skip
     fp = result["false_positives_by_area_m2"]["far"]
@@ -33,7 +33,7 @@ def diagnosis_picture(result: dict[str, Any], title: str = "") -> np.ndarray:
     stacks = [[float(fp[t][b]) / max(result["samples"], 1) for b in bins] for t in frames]
     top = max((sum(s) for s in stacks), default=1.0) or 1.0
     panels.append(stacked_bars("false positives per sample, far (area m2)", [f"t={t}" for t in frames], stacks,
-                               list(SERIES), top))  # fmt: skip
+                               list(SERIES), top, legend=bins))  # fmt: skip
     first_row = np.hstack(panels)
 
     centres = [(a + b) / 2 for a, b in zip(result["score_bins"], result["score_bins"][1:])]

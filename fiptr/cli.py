@@ -187,10 +187,9 @@ def cmd_diagnose(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
               for o in ("matched", "merged", "fragmented", "poor_overlap", "under_threshold", "missed")}  # fmt: skip
     print(format_scores(Path(args.checkpoint).parent.name, {**result["scores"], "samples": result["samples"]}))
     print("far, all frames: " + ", ".join(f"{o.replace('_', ' ')} {100 * v:.1f} %" for o, v in shares.items()))
-    print(
-        f"preferred mask threshold {result['preferred_threshold']:g} (used {result['threshold']:g}); "
-        f"wrote {out} and {out.with_suffix('.png')}"
-    )
+    if "preferred_threshold" in result:
+        print(f"preferred mask threshold {result['preferred_threshold']:g} (used {result['threshold']:g})")
+    print(f"wrote {out} and {out.with_suffix('.png')}")
     return 0
 
 

@@ -197,12 +197,13 @@ def diagnose_model(model: Any, dataset: Any, *, threshold: float, device: str = 
     if diagnosis is None:
         raise ValueError("nothing to diagnose: the split has no samples")
     result = diagnosis.compute()
-    result["threshold"] = threshold
-    result["threshold_sweep"] = {f"{th:g}": {k: v for k, v in m.compute().items() if k != "per_frame"}
-                                 for th, m in sweep.items()}  # fmt: skip
-    best = max(sweep, key=lambda th: sum(sweep[th].compute()[f"vpq_{r}"] for r in RANGES_M))
-    result["preferred_threshold"] = best
     result["scores"] = {k: v for k, v in sweep[threshold].compute().items() if k != "samples"}
+    if model.thresholded:  # a post-processed model (the dense baseline) has no mask threshold to sweep
+        result["threshold"] = threshold
+        result["threshold_sweep"] = {f"{th:g}": {k: v for k, v in m.compute().items() if k != "per_frame"}
+                                     for th, m in sweep.items()}  # fmt: skip
+        best = max(sweep, key=lambda th: sum(sweep[th].compute()[f"vpq_{r}"] for r in RANGES_M))
+        result["preferred_threshold"] = best
     if "query_scores" in result:
         result["detection"] = detection.compute()
     return result

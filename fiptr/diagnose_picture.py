@@ -40,11 +40,17 @@ def diagnosis_picture(result: dict[str, Any], title: str = "") -> np.ndarray:
     histograms = {f"{k} inst.": (centres, _share(v)) for k, v in result["instance_scores"]["far"].items()}
     histograms.update({f"{k} queries": (centres, _share(v)) for k, v in result.get("query_scores", {}).items()})
     second = [lines("scores (share per bin), far, t = 0..4", histograms, 1.0)]
-    sweep = result["threshold_sweep"]
-    xs = sorted(float(k) for k in sweep)
-    series = {f"VPQ {r}": (xs, [100 * sweep[f"{x:g}"][f"vpq_{r}"] for x in xs]) for r in ("near", "far")}
-    second.append(lines("VPQ (%) vs mask threshold", series, 100.0,
-                        {"used": result["threshold"], "best": result["preferred_threshold"]}))  # fmt: skip
+    if "threshold_sweep" in result:
+        sweep = result["threshold_sweep"]
+        xs = sorted(float(k) for k in sweep)
+        series = {f"VPQ {r}": (xs, [100 * sweep[f"{x:g}"][f"vpq_{r}"] for x in xs]) for r in ("near", "far")}
+        second.append(lines("VPQ (%) vs mask threshold", series, 100.0,
+                            {"used": result["threshold"], "best": result["preferred_threshold"]}))  # fmt: skip
+    else:
+        note = panel("VPQ (%) vs mask threshold")
+        for k, row in enumerate(("no mask threshold: this model's", "instances come from its post-processing")):
+            cv2.putText(note, row, (10, 44 + 18 * k), FONT, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
+        second.append(note)
     text = panel("summary")
     rows = [f"samples {result['samples']}"]
     rows += [f"VPQ {r} {100 * result['scores'][f'vpq_{r}']:.1f}  IoU {100 * result['scores'][f'iou_{r}']:.1f}"

@@ -95,6 +95,17 @@ def test_cli_diagnose_writes_json_and_picture(tmp_path, capsys):
                                                       "under_threshold", "missed")) > 0  # fmt: skip
     assert "0.3" in result["threshold_sweep"] and "detection" in result
     assert "preferred mask threshold" in capsys.readouterr().out
+    # the dense baseline's instances come from post-processing: no mask threshold to sweep or prefer
+    dense = tmp_path / "dense"
+    assert main(["train", "--data", str(data), "--out", str(dense), "--preset", "tiny", "--input", "oracle-bev",
+                 "--steps", "2", "--quiet", "--set", "model.kind=dense", "--set", "model.predictor.kind=cnn",
+                 *sets]) == 0  # fmt: skip
+    assert main(["diagnose", "--checkpoint", str(dense / "checkpoint.pt"), "--data", str(data), "--limit", "2",
+                 "--quiet"]) == 0  # fmt: skip
+    result = json.loads((dense / "diagnosis_val.json").read_text())
+    assert "threshold_sweep" not in result and "preferred_threshold" not in result and "detection" not in result
+    assert result["outcomes"]["near"]["0"]["instances"] > 0 and (dense / "diagnosis_val.png").stat().st_size > 1000
+    assert "preferred mask threshold" not in capsys.readouterr().out
     with pytest.raises(SystemExit) as e:
         main(["diagnose", "--checkpoint", str(tmp_path / "nothing.pt"), "--data", str(data)])
     assert e.value.code == 2 and "--checkpoint" in capsys.readouterr().err

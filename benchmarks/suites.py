@@ -60,6 +60,9 @@ DENSE = ("model.kind=dense", "model.predictor.kind=cnn")
 BEVERSE_T = _paper(57.7, 35.9, 48.8, 29.7)
 BEVFORMER = ("model.encoder.kind=bevformer",)
 VANILLA_DA = ("model.predictor.use_flow=false",)
+# The camera track trains 2,000 steps of `small` (half the oracle-bev plateau budget): from scratch it only starts
+# to localise vehicles after ~750 steps, and a camera step costs 1.5x an oracle-bev one.
+CAMERA_STEPS = 0.5
 MAIN = Suite(
     "main",
     "Main result (paper Table 1)",
@@ -68,15 +71,14 @@ MAIN = Suite(
         Entry("constant-velocity", kind="constant-velocity"),
         Entry("fiptr-oracle-bev", track="oracle-bev"),
         Entry("dense-oracle-bev", track="oracle-bev", overrides=DENSE),
-        # from scratch, the camera track only starts to localise vehicles after ~750 steps of `small`
-        Entry("fiptr-cameras", track="cameras", steps_scale=2.0, paper=FIPTR_T),
-        Entry("dense-cameras", track="cameras", overrides=DENSE, steps_scale=2.0, paper=BEVERSE_T),
+        Entry("fiptr-cameras", track="cameras", steps_scale=CAMERA_STEPS, paper=FIPTR_T),
+        Entry("dense-cameras", track="cameras", overrides=DENSE, steps_scale=CAMERA_STEPS, paper=BEVERSE_T),
         # the paper's lower block: FipTR-R50 with the BEVFormer encoder
         Entry(
             "fiptr-bevformer",
             track="cameras",
             overrides=BEVFORMER,
-            steps_scale=2.0,
+            steps_scale=CAMERA_STEPS,
             paper=_paper(57.6, 33.6, 50.1, 30.6),
         ),  # fmt: skip
     ),
@@ -97,21 +99,25 @@ ENCODERS = Suite(
     "Vanilla and flow-aware deformable attention with each temporal BEV encoder (paper Table 3)",
     (
         Entry(
-            "bevdet4d-da", track="cameras", overrides=VANILLA_DA, steps_scale=2.0, paper=_paper(60.9, 40.4, 55.8, 36.9)
-        ),  # paper: FipTR-S  # fmt: skip
-        Entry("bevdet4d-fada", track="cameras", steps_scale=2.0, paper=_paper(61.7, 40.4, 56.1, 37.0)),
+            "bevdet4d-da",
+            track="cameras",
+            overrides=VANILLA_DA,
+            steps_scale=CAMERA_STEPS,
+            paper=_paper(60.9, 40.4, 55.8, 36.9),
+        ),  # paper: FipTR-S
+        Entry("bevdet4d-fada", track="cameras", steps_scale=CAMERA_STEPS, paper=_paper(61.7, 40.4, 56.1, 37.0)),
         Entry(
             "bevformer-da",
             track="cameras",
             overrides=BEVFORMER + VANILLA_DA,
-            steps_scale=2.0,
+            steps_scale=CAMERA_STEPS,
             paper=_paper(62.0, 40.8, 56.6, 37.6),
         ),  # paper: FipTR-R101  # fmt: skip
         Entry(
             "bevformer-fada",
             track="cameras",
             overrides=BEVFORMER,
-            steps_scale=2.0,
+            steps_scale=CAMERA_STEPS,
             paper=_paper(62.9, 40.7, 57.2, 37.8),
         ),
     ),

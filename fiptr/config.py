@@ -249,11 +249,12 @@ PRESETS: dict[str, RunConfig] = {
             # (0.32 samples/s, 6.7 GiB) on this CPU, 12x the LSS encoder's
             bevformer_stride=2,
         ),  # fmt: skip
-        # 1,000 steps of 4 (two epochs) fill the 15-minute budget in bf16; lr 6e-4 reached VPQ 23.5/9.6 (near/far)
-        # in that budget where the paper's 2e-4 (tuned for 20 epochs) reached 14.4/4.2. bf16 autocast: 1.3x the
-        # samples/s of fp32 on this CPU (AMX) and no worse after 1,000 steps (IoU 38.6/35.1 vs fp32's 30.1/28.6).
+        # 4,000 steps of 4 (~6 epochs): the oracle-bev learning curves flatten there (benchmarks/results/
+        # small-plateau); lr 6e-4 reached VPQ 23.5/9.6 (near/far) in 1,000 steps where the paper's 2e-4 (tuned for
+        # 20 epochs) reached 14.4/4.2. bf16 autocast: 1.3x the samples/s of fp32 on a CPU with AMX and no worse
+        # after 1,000 steps (IoU 38.6/35.1 vs fp32's 30.1/28.6); without AMX (avx512 only) fp32 is 1.6x faster.
         train=TrainConfig(
-            steps=1000, batch_size=4, lr=6e-4, warmup_steps=100, val_every=250, val_samples=64, amp="bf16"
+            steps=4000, batch_size=4, lr=6e-4, warmup_steps=100, val_every=250, val_samples=64, amp="bf16"
         ),
     ),
     # The paper's sizes (200 x 200 at 0.5 m, 256 channels, 500 queries, 6 + 4 x 4 layers), for a GPU.

@@ -189,7 +189,7 @@ def test_train_command_scales_the_presets_steps_for_the_camera_track(tmp_path):
     )
     kw = {"preset": "small", "data": tmp_path, "run_dir": tmp_path / "r", "device": "cpu"}
     cmd = bench_module.train_command(cams, 2, steps=None, **kw)
-    assert cmd[cmd.index("--steps") + 1] == str(2 * PRESETS["small"].train.steps) and "train.seed=2" in cmd
+    assert cmd[cmd.index("--steps") + 1] == str(PRESETS["small"].train.steps // 2) and "train.seed=2" in cmd
     assert "--steps" not in bench_module.train_command(oracle, 0, steps=None, **kw)
     assert bench_module.train_command(cams, 0, steps=3, **kw)[-1] == "3"  # a suite's or the command's steps win
 

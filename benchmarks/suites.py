@@ -61,7 +61,7 @@ BEVERSE_T = _paper(57.7, 35.9, 48.8, 29.7)
 BEVFORMER = ("model.encoder.kind=bevformer",)
 VANILLA_DA = ("model.predictor.use_flow=false",)
 # The camera track trains 2,000 steps of `small` (half the oracle-bev plateau budget): from scratch it only starts
-# to localise vehicles after ~750 steps, and a camera step costs 1.5x an oracle-bev one.
+# to localise vehicles after ~750 steps, and a camera step costs ~1.4x an oracle-bev one (3.7 vs 5.1 samples/s).
 CAMERA_STEPS = 0.5
 MAIN = Suite(
     "main",

@@ -176,9 +176,10 @@ def diagnose_model(model: Any, dataset: Any, *, threshold: float, device: str = 
         with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=amp):
             out = model(batch)
         gt = batch["instance"].cpu().numpy()
+        preds = {th: model.instances(out, th).cpu().numpy() for th in sweep}
         for th, metrics in sweep.items():
-            metrics.update(model.instances(out, th).cpu().numpy(), gt)
-        pred = model.instances(out, threshold).cpu().numpy()
+            metrics.update(preds[th], gt)
+        pred = preds[threshold]
         prob = model.foreground_probability(out).cpu().numpy()
         diagnosis = diagnosis or Diagnosis(dataset.grid, gt.shape[1])
         has_boxes = "pred_boxes" in out
@@ -197,13 +198,13 @@ def diagnose_model(model: Any, dataset: Any, *, threshold: float, device: str = 
     if diagnosis is None:
         raise ValueError("nothing to diagnose: the split has no samples")
     result = diagnosis.compute()
-    result["scores"] = {k: v for k, v in sweep[threshold].compute().items() if k != "samples"}
+    swept = {th: m.compute() for th, m in sweep.items()}
+    result["scores"] = {k: v for k, v in swept[threshold].items() if k != "samples"}
     if model.thresholded:  # a post-processed model (the dense baseline) has no mask threshold to sweep
         result["threshold"] = threshold
-        result["threshold_sweep"] = {f"{th:g}": {k: v for k, v in m.compute().items() if k != "per_frame"}
-                                     for th, m in sweep.items()}  # fmt: skip
-        best = max(sweep, key=lambda th: sum(sweep[th].compute()[f"vpq_{r}"] for r in RANGES_M))
-        result["preferred_threshold"] = best
+        result["threshold_sweep"] = {f"{th:g}": {k: v for k, v in m.items() if k != "per_frame"}
+                                     for th, m in swept.items()}  # fmt: skip
+        result["preferred_threshold"] = max(swept, key=lambda th: sum(swept[th][f"vpq_{r}"] for r in RANGES_M))
     if "query_scores" in result:
         result["detection"] = detection.compute()
     return result

@@ -47,11 +47,8 @@ def diagnosis_picture(result: dict[str, Any], title: str = "") -> np.ndarray:
         second.append(lines("VPQ (%) vs mask threshold", series, 100.0,
                             {"used": result["threshold"], "best": result["preferred_threshold"]}))  # fmt: skip
     else:
-        note = panel("VPQ (%) vs mask threshold")
-        for k, row in enumerate(("no mask threshold: this model's", "instances come from its post-processing")):
-            cv2.putText(note, row, (10, 44 + 18 * k), FONT, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
-        second.append(note)
-    text = panel("summary")
+        note = ["no mask threshold: this model's", "instances come from its post-processing"]
+        second.append(_text_panel("VPQ (%) vs mask threshold", note))
     rows = [f"samples {result['samples']}"]
     rows += [f"VPQ {r} {100 * result['scores'][f'vpq_{r}']:.1f}  IoU {100 * result['scores'][f'iou_{r}']:.1f}"
              for r in ("near", "far")]  # fmt: skip
@@ -60,9 +57,7 @@ def diagnosis_picture(result: dict[str, Any], title: str = "") -> np.ndarray:
         rows.append(f"centre error m: median {c['median']:.2f} p90 {c['p90']:.2f}")
     if "detection" in result:
         rows.append(f"box mAP {100 * result['detection']['map']:.1f}")
-    for k, row in enumerate(rows):
-        cv2.putText(text, row, (10, 44 + 18 * k), FONT, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
-    second.append(text)
+    second.append(_text_panel("summary", rows))
     legend = np.full((22, 3 * SIZE[0], 3), 255, np.uint8)
     x = 8
     for o in OUTCOMES:
@@ -72,6 +67,13 @@ def diagnosis_picture(result: dict[str, Any], title: str = "") -> np.ndarray:
     head = np.full((22, 3 * SIZE[0], 3), 255, np.uint8)
     cv2.putText(head, title, (8, 16), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     return np.vstack([head, first_row, legend, np.hstack(second)])
+
+
+def _text_panel(title: str, rows: list[str]) -> np.ndarray:
+    img = panel(title)
+    for k, row in enumerate(rows):
+        cv2.putText(img, row, (10, 44 + 18 * k), FONT, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
+    return img
 
 
 def _share(counts: list[int]) -> list[float]:

@@ -124,17 +124,22 @@ def finished_records(out: Path, suite: Suite) -> list[dict[str, Any]]:
 
 def run_speed_suite(*, preset: str, out: Path, data: Path | None, progress: bool, commit: bool,
                     rows: tuple[tuple[str, str, tuple[str, ...]], ...] | None = None, steps: int = 3,
-                    scenarios: tuple[str, ...] | None = None, frames: int = 20,
-                    report_only: bool = False) -> list[dict[str, Any]]:  # fmt: skip
+                    scenarios: tuple[str, ...] | None = None, frames: int = 20, report_only: bool = False,
+                    matmul_sizes: tuple[int, ...] | None = None) -> list[dict[str, Any]]:  # fmt: skip
     """The `speed` suite: benchmarks.model_speed's rows (FipTR and the dense baseline on both tracks; each in its
-    own process) and the generator's frames/s per scenario, one record each; resumes like the others."""
+    own process) and the generator's frames/s per scenario, one record each; resumes like the others. The bf16
+    matmul reference is measured once per call, before the first row that needs it."""
     from benchmarks import generation_speed, model_speed
+    import torch
+
+    from benchmarks.model_speed import MATMUL_SIZES
     from simdata.config import SCENARIOS
 
     out.mkdir(parents=True, exist_ok=True)
     data = suite_dataset(out, data, preset, progress=progress, report_only=report_only)
     jobs = [("model", r) for r in (rows or model_speed.ROWS)] + [("generator", s) for s in (scenarios or SCENARIOS)]
     records: list[dict[str, Any]] = []
+    reference: dict[str, Any] = {}
     for kind, job in tqdm(jobs, desc="bench speed", unit="row", disable=not progress, dynamic_ncols=True):
         name = job[0] if kind == "model" else f"generator {job}"
         path = out / "runs" / name.replace(" ", "-").replace("(", "").replace(")", "") / RECORD
@@ -147,7 +152,9 @@ def run_speed_suite(*, preset: str, out: Path, data: Path | None, progress: bool
         if kind == "model":
             row, input_, overrides = job  # type: ignore[misc]
             result = model_speed.measure_in_child(data, preset, input_, "bf16", overrides, steps)
-            record = {"entry": row, "kind": "model", "overrides": list(overrides), **result}
+            reference = reference or model_speed.matmul_flops_per_s(torch.bfloat16, matmul_sizes or MATMUL_SIZES)
+            record = {"entry": row, "kind": "model", "overrides": list(overrides),
+                      **model_speed.with_reference(result, reference)}  # fmt: skip
         else:
             record = {"entry": name, "kind": "generator", "scenario": job,
                       **generation_speed.measure(preset, str(job), episodes=1, frames=frames)}  # fmt: skip
@@ -163,7 +170,7 @@ def run_speed_suite(*, preset: str, out: Path, data: Path | None, progress: bool
 
 
 def write_speed_report(out: Path, records: list[dict[str, Any]]) -> None:
-    from benchmarks.model_speed import table_header, table_row
+    from benchmarks.model_speed import reference_note, table_header, table_row
 
     write_json_atomic(out / "results.json", {"suite": "speed", "records": records})
     models = [r for r in records if r["kind"] == "model"]
@@ -175,6 +182,9 @@ def write_speed_report(out: Path, records: list[dict[str, Any]]) -> None:
              "frames/s/core |", "|---|---|---|---|---|---|",
              *[f"| {r['scenario']} | {r['sim_ms']:.1f} | {r['render_ms']:.1f} | {r['write_ms']:.1f} | "
                f"{r['labels_ms']:.1f} | {r['fps']:.0f} |" for r in gens]]  # fmt: skip
+    notes = sorted({reference_note(r) for r in models if "matmul_n" in r})
+    if notes:
+        lines += ["", "Achieved FLOP/s are a fraction of the " + "; ".join(notes) + "."]
     if records:
         lines += ["", f"Machine: {records[-1].get('machine', '?')}."]
     write_text_atomic(out / "RESULTS.md", "\n".join(lines) + "\n")
@@ -399,6 +409,9 @@ def write_reports(out: Path, suite: Suite, records: list[dict[str, Any]]) -> Non
         lines += ["", "![IoU and VPQ against the horizon](horizon.png)"]
     lines += [f"![FipTR and the dense baseline, {t}](qualitative_{t}.png)" for t in ("oracle-bev", "cameras")
               if (out / f"qualitative_{t}.png").exists()]  # fmt: skip
+    notes = sorted({reference_note(r) for r in models if "matmul_n" in r})
+    if notes:
+        lines += ["", "Achieved FLOP/s are a fraction of the " + "; ".join(notes) + "."]
     if records:
         lines += ["", f"Machine: {records[-1].get('machine', '?')}."]
     write_text_atomic(out / "RESULTS.md", "\n".join(lines) + "\n")

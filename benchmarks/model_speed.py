@@ -2,7 +2,7 @@
 included), parameters, peak memory, FLOPs per sample and the achieved FLOP/s as a fraction of a large matmul's,
 measured in the same run. FipTR and the dense baseline alike.
 
-    python -m benchmarks.model_speed --data data/small [--preset small] [--amp none bf16]
+    python -m benchmarks.model_speed --data data/small [--preset small] [--amp none bf16] [--plain-step]
     python -m benchmarks.model_speed --data data/small --one --input cameras --set model.kind=dense  # one row, JSON
 
 Each configuration runs in its own process (peak memory is the process's maximum resident set).
@@ -25,7 +25,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from fiptr.config import PRESETS, RunConfig
 from fiptr.model.fiptr import build_model
-from fiptr.train import build_training_criterion, compute_losses
+from fiptr.train import build_optimizer, build_training_criterion, compute_losses, to_training_layout
 from simdata.config import apply_overrides
 from simdata.dataset import SimBEVDataset, collate
 
@@ -37,16 +37,40 @@ ROWS = (
     ("dense", "oracle-bev", ("model.kind=dense", "model.predictor.kind=cnn")),
     ("dense (bevdet4d)", "cameras", ("model.kind=dense", "model.predictor.kind=cnn")),
 )
+# The step as it ran before the fast-step options (TrainConfig.channels_last, fused_adamw): --plain-step measures
+# it beside each row, so the ratio comes from one run on one machine
+PLAIN_STEP = ("train.channels_last=false", "train.fused_adamw=false")
 STAGES = ("encoder", "predictor", "decoder", "post-processing", "total")
 
 
-def matmul_flops_per_s(n: int = 2048, dtype: torch.dtype = torch.float32, repeats: int = 5) -> float:
-    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
-    a @ b
-    t0 = time.perf_counter()
-    for _ in range(repeats):
+MATMUL_SIZES = (1024, 2048, 4096)
+
+
+def matmul_flops_per_s(dtype: torch.dtype = torch.float32, sizes: tuple[int, ...] = MATMUL_SIZES,
+                       repeats: int = 3) -> dict[str, Any]:  # fmt: skip
+    """The reference the achieved FLOP/s is a fraction of: square matmuls of `dtype` tensors (bf16 tensors for a
+    bf16 row, not autocast), one warm-up product per size, then the fastest of `repeats` timed ones, best over
+    `sizes` (a small matmul under-fills the cores, a cold one pays for the first allocation and packing)."""
+    best = {"matmul_gflops_per_s": 0.0, "matmul_n": 0}
+    for n in sizes:
+        a, b = torch.randn(n, n).to(dtype), torch.randn(n, n).to(dtype)
         a @ b
-    return 2 * n**3 * repeats / (time.perf_counter() - t0)
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            a @ b
+            rate = 2 * n**3 / (time.perf_counter() - t0) / 1e9
+            if rate > best["matmul_gflops_per_s"]:
+                best = {"matmul_gflops_per_s": rate, "matmul_n": n}
+    return {**best, "matmul_dtype": str(dtype).removeprefix("torch."), "matmul_repeats": repeats}
+
+
+def with_reference(result: dict[str, Any], reference: dict[str, Any]) -> dict[str, Any]:
+    """A measured row with the matmul reference and the fraction of it the model achieves."""
+    return {**result, **reference, "fraction_of_matmul": result["achieved_gflops_per_s"] / reference["matmul_gflops_per_s"]}
+
+
+def reference_dtype(amp: str) -> torch.dtype:
+    return torch.bfloat16 if amp == "bf16" else torch.float32
 
 
 def timed(fn: Any, repeats: int) -> float:
@@ -65,16 +89,17 @@ def measure(run: RunConfig, data: Path, batch_size: int, steps: int) -> dict[str
     torch.manual_seed(0)
     cameras = run.model.encoder.input == "cameras"
     ds = SimBEVDataset(data, "train", cameras=cameras, verify=False)
-    model = build_model(run.model, ds.config)
+    model = to_training_layout(build_model(run.model, ds.config), run)
     criterion = build_training_criterion(run, ds.grid)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    optimizer = build_optimizer(model, run)
     batch = collate([ds[i * 7 % len(ds)] for i in range(batch_size)])
     amp = run.train.amp == "bf16"
 
-    def train_step() -> None:
+    def train_step() -> None:  # fiptr.train's step
         total, _ = compute_losses(model, criterion, batch, run, amp)
-        optimizer.zero_grad()
+        optimizer.zero_grad(set_to_none=True)
         total.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), run.train.grad_clip)
         optimizer.step()
 
     step_s = timed(train_step, steps)
@@ -99,7 +124,6 @@ def measure(run: RunConfig, data: Path, batch_size: int, steps: int) -> dict[str
     with FlopCounterMode(display=False) as counter:
         model(one)
     flops = counter.get_total_flops()
-    peak = matmul_flops_per_s(dtype=torch.bfloat16 if amp else torch.float32)
     return {
         "model": run.model.kind,
         "input": run.model.encoder.input,
@@ -110,8 +134,6 @@ def measure(run: RunConfig, data: Path, batch_size: int, steps: int) -> dict[str
         "latency_ms": {k: 1e3 * v for k, v in stages.items()},
         "gflops_per_sample": flops / 1e9,
         "achieved_gflops_per_s": flops / stages["total"] / 1e9,
-        "matmul_gflops_per_s": peak / 1e9,
-        "fraction_of_matmul": flops / stages["total"] / peak,
         "peak_rss_MiB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "threads": torch.get_num_threads(),
     }
@@ -119,9 +141,10 @@ def measure(run: RunConfig, data: Path, batch_size: int, steps: int) -> dict[str
 
 def measure_in_child(data: Path, preset: str, input_: str, amp: str, overrides: list[str] | tuple[str, ...],
                      steps: int, batch_size: int | None = None) -> dict[str, Any]:  # fmt: skip
-    """One configuration in its own process (its own peak memory); the JSON it prints."""
+    """One configuration in its own process (its own peak memory); the JSON it prints (no matmul reference:
+    the caller measures that once, see with_reference)."""
     cmd = [sys.executable, "-m", "benchmarks.model_speed", "--data", str(data), "--preset", preset, "--steps",
-           str(steps), "--one", "--input", input_, "--amp", amp]  # fmt: skip
+           str(steps), "--one", "--no-reference", "--input", input_, "--amp", amp]  # fmt: skip
     for kv in overrides:
         cmd += ["--set", kv]
     if batch_size:
@@ -155,18 +178,38 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--one", action="store_true", help="measure one configuration here and print its JSON")
     parser.add_argument("--input", choices=["oracle-bev", "cameras"], default="oracle-bev", help="with --one")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="with --one")
+    parser.add_argument("--no-reference", action="store_true", help="with --one: leave out the matmul reference")
+    parser.add_argument("--plain-step", action="store_true", help="also measure each row with the plain step")
+    parser.add_argument("--only", action="append", choices=[name for name, *_ in ROWS], help="these rows only")
     args = parser.parse_args(argv)
     if args.one:
         run = run_config(args.preset, args.input, args.amp[0], args.set)
-        print(json.dumps(measure(run, args.data, args.batch_size or run.train.batch_size, args.steps)))
+        result = measure(run, args.data, args.batch_size or run.train.batch_size, args.steps)
+        if not args.no_reference:
+            result = with_reference(result, matmul_flops_per_s(reference_dtype(args.amp[0])))
+        print(json.dumps(result))
         return 0
-    print(f"preset {args.preset}; {torch.get_num_threads()} threads; one process per row\n")
+    references = {amp: matmul_flops_per_s(reference_dtype(amp)) for amp in args.amp}
+    print(f"preset {args.preset}; {torch.get_num_threads()} threads; one process per row; "
+          + "; ".join(reference_note(r) for r in references.values()) + "\n")
     print("\n".join(table_header()))
     for name, input_, overrides in ROWS:
+        if args.only and name not in args.only:
+            continue
         for amp in args.amp:
             r = measure_in_child(args.data, args.preset, input_, amp, overrides, args.steps, args.batch_size)
-            print(table_row(name, r), flush=True)
+            print(table_row(name, with_reference(r, references[amp])), flush=True)
+            if args.plain_step:
+                plain = measure_in_child(args.data, args.preset, input_, amp, (*overrides, *PLAIN_STEP), args.steps,
+                                         args.batch_size)  # fmt: skip
+                ratio = r["train_samples_per_s"] / plain["train_samples_per_s"]
+                print(table_row(f"{name}, plain step ({ratio:.2f}x)", with_reference(plain, references[amp])), flush=True)
     return 0
+
+
+def reference_note(r: dict[str, Any]) -> str:
+    return (f"{r['matmul_dtype']} matmul reference {r['matmul_gflops_per_s']:.0f} GFLOP/s (best of "
+            f"{r['matmul_repeats']} after a warm-up, at n = {r['matmul_n']} of {', '.join(map(str, MATMUL_SIZES))})")
 
 
 if __name__ == "__main__":

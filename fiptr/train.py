@@ -92,6 +92,17 @@ def lr_factor(step: int, run: RunConfig) -> float:
     return t.min_lr_ratio + (1 - t.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
 
 
+def to_training_layout(model: nn.Module, run: RunConfig) -> nn.Module:
+    """The model in the memory format its step runs fastest in (TrainConfig.channels_last); the same weights."""
+    return model.to(memory_format=torch.channels_last) if run.train.channels_last else model
+
+
+def build_optimizer(model: nn.Module, run: RunConfig) -> torch.optim.Optimizer:
+    """AdamW as the released config, fused into one kernel call per step unless train.fused_adamw is False."""
+    t = run.train
+    return torch.optim.AdamW(model.parameters(), lr=t.lr, weight_decay=t.weight_decay, fused=t.fused_adamw or None)
+
+
 def to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
     return {k: [x.to(device) for x in v] if isinstance(v, list) else v.to(device) for k, v in batch.items()}
 
@@ -235,9 +246,9 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
     val = SimBEVDataset(data_dir, "val", cameras=cameras, verify=ctx.is_main)
     data_cfg: DatasetConfig = ds.config
     dev = ctx.device
-    model = build_model(run.model, data_cfg).to(dev)
+    model = to_training_layout(build_model(run.model, data_cfg).to(dev), run)
     criterion = build_training_criterion(run, ds.grid).to(dev)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=run.train.lr, weight_decay=run.train.weight_decay)
+    optimizer = build_optimizer(model, run)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, run))
     step = 0
     best = {"step": 0, "score": -math.inf}  # the best validation VPQ so far, for train.patience

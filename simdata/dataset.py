@@ -18,7 +18,7 @@ from torch.utils.data import Dataset
 from simdata.config import DatasetConfig, from_dict
 from simdata.geometry import BEVGrid
 from simdata.sample import CAMERA_KEYS, LABEL_KEYS, build_labels, window_presents
-from simdata.storage import DatasetError, load_shard, read_manifest, verify_shard
+from simdata.storage import FRAME_KEYS, DatasetError, load_shard, read_manifest, verify_shard
 
 IMAGE_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32) * 255.0
 IMAGE_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32) * 255.0
@@ -35,7 +35,8 @@ class SimBEVDataset(Dataset):
         cameras: load images, intrinsics, cam2ego and depth; False gives the label keys only (fast).
         verify: check every shard of the split against its manifest SHA-256 first.
         augment: photometric augmentation of the images, seeded by (seed, epoch, index).
-        cache_shards: decoded shards kept per process (an episode gives many windows).
+        cache_shards: episodes whose labels are kept decoded per process (an episode gives many windows);
+            the camera frames of a sample are read on their own (storage.FRAME_KEYS), never the episode's.
     """
 
     def __init__(
@@ -66,7 +67,8 @@ class SimBEVDataset(Dataset):
         self.index = [
             (k, p) for k, r in enumerate(self.records) for p in window_presents(r["frames"], self.config.labels)
         ]
-        self.keys = LABEL_KEYS + (CAMERA_KEYS if cameras else ())
+        self.keys = LABEL_KEYS + (tuple(k for k in CAMERA_KEYS if k not in FRAME_KEYS) if cameras else ())
+        self.frame_keys = tuple(k for k in CAMERA_KEYS if k in FRAME_KEYS) if cameras else ()
         self.cache_shards = cache_shards
         self._cache: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()
         self.epoch = 0
@@ -102,15 +104,16 @@ class SimBEVDataset(Dataset):
         shard = self.shard(k)
         sample = build_labels(shard, present, self.grid, self.config.labels)
         if self.cameras:
-            past = slice(present - self.config.labels.past_frames + 1, present + 1)
-            images = shard["images"][past].astype(np.float32)  # (T_in, 6, 3, h, w)
+            past = range(present - self.config.labels.past_frames + 1, present + 1)
+            frames = load_shard(self.root / self.records[k]["file"], self.frame_keys, frames=past)
+            images = frames["images"].astype(np.float32)  # (T_in, 6, 3, h, w)
             if self.augment:
                 images = self._augment(images, np.random.default_rng([self.seed, epoch, i]))
             T_in = images.shape[0]
             sample["images"] = (images - IMAGE_MEAN[:, None, None]) / IMAGE_STD[:, None, None]
             sample["intrinsics"] = np.repeat(shard["intrinsics"][None], T_in, 0).astype(np.float32)
             sample["cam2ego"] = np.repeat(shard["cam2ego"][None], T_in, 0).astype(np.float32)
-            sample["depth"] = shard["depth"][past].astype(np.float32)
+            sample["depth"] = frames["depth"].astype(np.float32)
         return {key: torch.from_numpy(np.ascontiguousarray(v)) for key, v in sample.items()}
 
     @staticmethod

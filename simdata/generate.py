@@ -28,7 +28,7 @@ from simdata.shards import (
     write_record,
     write_shard_manifest,
 )
-from simdata.storage import FORMAT_NAME, FORMAT_VERSION, MANIFEST, write_json_atomic, write_npz_atomic
+from simdata.storage import FORMAT_NAME, FORMAT_VERSION, MANIFEST, write_json_atomic, write_shard
 
 EPISODE_DIR = "episodes"
 
@@ -154,7 +154,7 @@ def _write_episode(job: tuple[DatasetConfig, EpisodeSpec, str]) -> tuple[dict[st
     cfg, spec, root = job
     arrays, timing = simulate_and_render(cfg, spec)
     path = Path(root) / spec.file
-    digest = write_npz_atomic(path, arrays)
+    digest = write_shard(path, arrays)
     return {
         "index": spec.index,
         "seed": spec.seed,

@@ -166,7 +166,7 @@ def show_sample(root: Path, index: int, out: Path, split: str = "train") -> Path
     record, present = ds.window(index)
     from simdata.storage import load_shard
 
-    images = load_shard(Path(root) / record["file"], ("images",))["images"][present]
+    images = load_shard(Path(root) / record["file"], ("images",), frames=[present])["images"][0]
     n = len(sample["instance_ids"])
     title = f"{split} #{index}: episode {record['index']} ({record['scenario']}), frame {present}, {n} instances"
     write_png(out, sample_picture(images, sample, ds.grid, title))

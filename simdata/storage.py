@@ -1,5 +1,10 @@
 """The on-disk format: one compressed .npz shard per episode, a manifest.json, atomic writes and checksums.
 
+A shard stores the per-frame camera arrays (`FRAME_KEYS`: images, depth, camera instance ids) one member per
+frame, `images.0007.npy` for frame 7, because a zip member is read and inflated on its own: a training sample
+decodes the 3 frames it uses, not the episode's 40 (format version 1 kept one member per array, ~18 MB of
+inflating per sample at `small`). Everything else is one member per array.
+
 Shards are written byte-deterministically (fixed zip timestamps, fixed member order), so the same seed and
 config give the same SHA-256. Every write goes to a temporary name in the same folder and is renamed when
 whole, so a crash never leaves a partial file under a real name.
@@ -12,12 +17,14 @@ import json
 import os
 import zipfile
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 FORMAT_NAME = "fiptr-simbev"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+FRAME_KEYS = ("images", "depth", "camera_instance")  # [F, ...] arrays stored one member per frame
 MANIFEST = "manifest.json"
 _ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 
@@ -56,6 +63,21 @@ def write_npz_atomic(path: Path, arrays: dict[str, np.ndarray], compresslevel: i
         if tmp.exists():
             tmp.unlink()
     return digest
+
+
+def write_shard(path: Path, arrays: dict[str, np.ndarray]) -> str:
+    """Write an episode's arrays as a shard (`FRAME_KEYS` split into one member per frame); its SHA-256."""
+    members: dict[str, np.ndarray] = {}
+    for name, arr in arrays.items():
+        if name in FRAME_KEYS:
+            members.update((_frame_member(name, t), frame) for t, frame in enumerate(arr))
+        else:
+            members[name] = arr
+    return write_npz_atomic(path, members)
+
+
+def _frame_member(key: str, t: int) -> str:
+    return f"{key}.{t:04d}"
 
 
 def write_json_atomic(path: Path, obj: Any) -> None:
@@ -101,12 +123,15 @@ def read_manifest(root: Path) -> dict[str, Any]:
         manifest = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as e:
         raise DatasetError(f"{path}: not valid JSON ({e})") from e
+    if not isinstance(manifest, dict):
+        raise DatasetError(f"{path}: expected a JSON object, got {type(manifest).__name__}")
     if manifest.get("format") != FORMAT_NAME:
         raise DatasetError(f"{path}: field 'format' is {manifest.get('format')!r}, expected {FORMAT_NAME!r}")
     if manifest.get("format_version") != FORMAT_VERSION:
         raise DatasetError(
             f"{path}: field 'format_version' is {manifest.get('format_version')!r}, this fiptr reads version "
-            f"{FORMAT_VERSION}; regenerate the dataset with this version of `fiptr generate`"
+            f"{FORMAT_VERSION}; regenerate the dataset with this version: `fiptr generate --out NEW_DIR --preset "
+            f"{manifest.get('preset') or 'PRESET'}` (and the --set flags it was made with, in its field 'config')"
         )
     for key in ("config", "episodes"):
         if key not in manifest:
@@ -128,13 +153,32 @@ def verify_shard(root: Path, record: dict[str, Any]) -> Path:
     return path
 
 
-def load_shard(path: Path, keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
-    """Arrays of one shard (all, or only `keys`), decompressed; an unreadable shard raises DatasetError."""
+def load_shard(
+    path: Path, keys: tuple[str, ...] | None = None, frames: Sequence[int] | None = None
+) -> dict[str, np.ndarray]:
+    """Arrays of one shard (all, or only `keys`), decompressed; an unreadable shard raises DatasetError.
+
+    A `FRAME_KEYS` array comes back as [len(frames), ...] with only those frames read (all frames when
+    `frames` is None); the other arrays whole.
+    """
     try:
         with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in keys or () if k not in z.files]
+            counts = {k: sum(1 for m in z.files if m.startswith(k + ".")) for k in FRAME_KEYS}
+            framed = {k for k, n in counts.items() if n}
+            held = [m for m in z.files if m.split(".", 1)[0] not in framed] + sorted(framed)
+            missing = [k for k in keys or () if k not in held]
             if missing:
                 raise DatasetError(f"{path}: shard has no array {missing[0]!r}")
-            return {k: z[k] for k in (keys or z.files)}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
+            out = {}
+            for k in keys or held:
+                if k not in framed:  # a whole array (a frame key written whole is sliced like one)
+                    out[k] = z[k] if frames is None or k not in FRAME_KEYS else z[k][list(frames)]
+                    continue
+                wanted = range(counts[k]) if frames is None else frames
+                bad = [t for t in wanted if not 0 <= t < counts[k]]
+                if bad:
+                    raise DatasetError(f"{path}: frame {bad[0]} of {k!r} asked for, the shard holds {counts[k]}")
+                out[k] = np.stack([z[_frame_member(k, t)] for t in wanted])
+            return out
+    except (OSError, ValueError, KeyError, IndexError, zipfile.BadZipFile, EOFError) as e:
         raise DatasetError(f"{path}: cannot read shard ({e})") from e

@@ -9,7 +9,7 @@ import numpy as np
 from simdata.config import DatasetConfig, to_dict
 from simdata.generate import make_manifest
 from simdata.geometry import pose_matrix
-from simdata.storage import MANIFEST, write_json_atomic, write_npz_atomic
+from simdata.storage import MANIFEST, write_json_atomic, write_shard
 
 
 def make_shard(
@@ -67,7 +67,7 @@ def write_dataset(root: Path, shards: list[dict[str, np.ndarray]], splits: list[
     records = []
     for i, (arrays, split) in enumerate(zip(shards, splits)):
         file = f"episodes/ep{i:06d}.npz"
-        digest = write_npz_atomic(root / file, arrays)
+        digest = write_shard(root / file, arrays)
         records.append(
             {
                 "index": i,

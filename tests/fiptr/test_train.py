@@ -249,3 +249,24 @@ def test_patience_stops_at_the_plateau_and_a_resumed_run_remembers_the_best(data
     train(run, data, tmp_path / "again", resume=True, progress=False)
     records = [json.loads(line) for line in (tmp_path / "again" / "metrics.jsonl").read_text().splitlines()]
     assert records[-1]["stopped"] == "plateau" and records[-1]["step"] == 4
+
+
+@pytest.mark.parametrize("input_", ["oracle-bev", "cameras"])
+def test_the_fast_step_options_train_the_same_run_as_the_plain_step(data, tmp_path, input_):
+    """channels-last convolutions and the fused AdamW change how the step runs, not what it computes."""
+    fast = run_cfg(steps=4, val_every=4, input_=input_)
+    assert fast.train.channels_last and fast.train.fused_adamw  # the defaults
+    plain = dataclasses.replace(fast, train=dataclasses.replace(fast.train, channels_last=False, fused_adamw=False))
+    train(fast, data, tmp_path / "fast", progress=False)
+    train(plain, data, tmp_path / "plain", progress=False)
+    a, b = losses_by_step(tmp_path / "fast"), losses_by_step(tmp_path / "plain")
+    assert [s for s, *_ in a] == [s for s, *_ in b] == [1, 2, 3, 4]
+    for (_, loss_a, grad_a), (_, loss_b, grad_b) in zip(a, b):
+        assert loss_a == pytest.approx(loss_b, rel=1e-3) and grad_a == pytest.approx(grad_b, rel=1e-2)
+    # Adam turns rounding-level gradient differences of near-zero gradients into whole updates, so the weights
+    # agree to within the few steps' reach (lr x steps), not to rounding
+    reach = fast.train.lr * 4
+    wa = load_checkpoint(tmp_path / "fast" / "checkpoint.pt")["model"]
+    wb = load_checkpoint(tmp_path / "plain" / "checkpoint.pt")["model"]
+    for k in wa:
+        torch.testing.assert_close(wa[k], wb[k], rtol=1e-3, atol=reach, msg=k)

@@ -77,3 +77,18 @@ def test_unknown_split_and_out_of_range_index(dataset_dir):
         SimBEVDataset(dataset_dir, "train")[99]
     assert len(SimBEVDataset(dataset_dir, "test")) == 0
     assert np.isfinite(SimBEVDataset(dataset_dir, "train")[0]["boxes"].numpy()).all()
+
+
+def test_a_sample_holds_its_own_window_of_camera_frames(tmp_path):
+    arrays = make_shard(*straight_episode(F=9))
+    frame_of = np.arange(9, dtype=np.uint8)[:, None, None, None, None]  # each frame its own grey level
+    arrays["images"] = np.broadcast_to(frame_of * 20, arrays["images"].shape).copy()
+    arrays["depth"] = np.broadcast_to(frame_of[:, 0].astype(np.float16), arrays["depth"].shape).copy()
+    write_dataset(tmp_path / "ds", [arrays], ["train"], CFG)
+    ds = SimBEVDataset(tmp_path / "ds", "train")
+    for i in range(len(ds)):
+        _, present = ds.window(i)
+        s = ds[i]
+        grey = s["images"][:, 0, 0, 0, 0] * (0.229 * 255) + 0.485 * 255  # undo the normalisation
+        assert grey.round().tolist() == [20.0 * t for t in range(present - 2, present + 1)]
+        assert s["depth"][:, 0, 0, 0].tolist() == [float(t) for t in range(present - 2, present + 1)]

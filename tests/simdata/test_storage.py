@@ -1,11 +1,12 @@
 import json
+import zipfile
 
 import numpy as np
 import pytest
 
 from simdata.config import PRESETS
 from simdata.dataset import SimBEVDataset
-from simdata.storage import DatasetError, load_shard, sha256_file, write_npz_atomic
+from simdata.storage import DatasetError, load_shard, sha256_file, write_npz_atomic, write_shard
 from tests.helpers import make_shard, straight_episode, write_dataset
 
 
@@ -19,6 +20,49 @@ def test_npz_bytes_are_deterministic_and_round_trip(tmp_path):
     for k in arrays:
         assert np.array_equal(back[k], arrays[k]) and back[k].dtype == arrays[k].dtype
     assert not list(tmp_path.glob(".*tmp*"))  # no temporary left behind
+
+
+def _frames_shard(F=12):
+    arrays = make_shard(*straight_episode(F=F))
+    rng = np.random.default_rng(0)  # distinct frames, so a wrong frame cannot pass for the right one
+    arrays["images"] = rng.integers(0, 256, arrays["images"].shape, dtype=np.uint8)
+    arrays["depth"] = rng.random(arrays["depth"].shape).astype(np.float16)
+    return arrays
+
+
+def test_a_shard_stores_camera_arrays_per_frame_and_reads_the_frames_asked_for(tmp_path):
+    arrays = _frames_shard()
+    digest = write_shard(tmp_path / "a.npz", arrays)
+    assert digest == write_shard(tmp_path / "b.npz", arrays) == sha256_file(tmp_path / "a.npz")
+    with zipfile.ZipFile(tmp_path / "a.npz") as zf:
+        names = set(zf.namelist())
+    assert {f"images.{t:04d}.npy" for t in range(12)} <= names and "images.npy" not in names
+    assert "ego_pose.npy" in names  # the other arrays stay whole
+    whole = load_shard(tmp_path / "a.npz")
+    assert set(whole) == set(arrays)
+    for k in arrays:
+        assert np.array_equal(whole[k], arrays[k]) and whole[k].dtype == arrays[k].dtype
+    some = load_shard(tmp_path / "a.npz", ("images", "depth", "ego_pose"), frames=[5, 2, 3])
+    assert np.array_equal(some["images"], arrays["images"][[5, 2, 3]])
+    assert np.array_equal(some["depth"], arrays["depth"][[5, 2, 3]])
+    assert np.array_equal(some["ego_pose"], arrays["ego_pose"])  # not a frame key: whole
+    with pytest.raises(DatasetError, match=r"a\.npz.*frame 12 of 'images'.*holds 12"):
+        load_shard(tmp_path / "a.npz", ("images",), frames=[11, 12])
+
+
+def test_reading_some_frames_never_inflates_the_others(tmp_path):
+    path = tmp_path / "a.npz"
+    arrays = _frames_shard()
+    write_shard(path, arrays)
+    with zipfile.ZipFile(path) as zf:
+        info = zf.getinfo("images.0009.npy")
+    data = bytearray(path.read_bytes())
+    data[info.header_offset + 30 + len(info.filename) + info.compress_size // 2] ^= 0xFF  # inside frame 9's data
+    path.write_bytes(bytes(data))
+    got = load_shard(path, ("images",), frames=[6, 7, 8])
+    assert np.array_equal(got["images"], arrays["images"][6:9])
+    with pytest.raises(DatasetError, match=r"a\.npz"):
+        load_shard(path, ("images",), frames=[8, 9])
 
 
 def test_failed_write_leaves_no_file_and_keeps_the_old_one(tmp_path):
@@ -63,7 +107,7 @@ def test_other_format_version_is_refused(dataset_dir):
     manifest = json.loads(path.read_text())
     manifest["format_version"] = 99
     path.write_text(json.dumps(manifest))
-    with pytest.raises(DatasetError, match="format_version.*99"):
+    with pytest.raises(DatasetError, match="format_version.*99.*fiptr generate --out NEW_DIR --preset"):
         SimBEVDataset(dataset_dir, "train")
 
 

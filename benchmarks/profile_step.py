@@ -1,0 +1,126 @@
+"""Where a training step's time goes: torch.profiler over a few steps of one batch, by operator and by module.
+
+    python -m benchmarks.profile_step --data data/small --input oracle-bev [--preset small] [--set KEY=VALUE]
+    python -m benchmarks.profile_step --data data/small --input cameras --out benchmarks/results/profile-cameras.md
+
+By module: the forward time of each of the model's modules down to --depth (self + children, as
+record_function ranges), then the loss (matching included), the backward, and gradient clipping with the
+optimizer step, one row each, as fiptr.train runs them. By operator: the
+profiler's self CPU time (forward and backward together).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+from torch.profiler import ProfilerActivity, profile, record_function
+
+from benchmarks.model_speed import run_config
+from fiptr.config import PRESETS
+from fiptr.model.fiptr import build_model
+from fiptr.train import build_optimizer, build_training_criterion, losses_of_outputs, to_training_layout
+from simdata.dataset import SimBEVDataset, collate
+from simdata.storage import write_text_atomic
+
+
+def label_modules(model: nn.Module, depth: int) -> list[str]:
+    """Wrap the forward of every module down to `depth` in a record_function named after it; the names."""
+    names = []
+    for name, module in model.named_modules():
+        if not name or name.count(".") >= depth:
+            continue
+        label = f"module::{name}"
+        names.append(label)
+
+        def pre(_m: nn.Module, _a: Any, label: str = label) -> None:
+            _m._prof_range = record_function(label)  # type: ignore[attr-defined]
+            _m._prof_range.__enter__()  # type: ignore[attr-defined]
+
+        def post(_m: nn.Module, _a: Any, _o: Any) -> None:
+            _m._prof_range.__exit__(None, None, None)  # type: ignore[attr-defined]
+
+        module.register_forward_pre_hook(pre)
+        module.register_forward_hook(post)
+    return names
+
+
+def profile_step(args: argparse.Namespace) -> str:
+    run = run_config(args.preset, args.input, args.amp, args.set)
+    torch.manual_seed(0)
+    ds = SimBEVDataset(args.data, "train", cameras=args.input == "cameras", verify=False)
+    model = to_training_layout(build_model(run.model, ds.config), run)
+    criterion = build_training_criterion(run, ds.grid)
+    optimizer = build_optimizer(model, run)
+    batch = collate([ds[i * 7 % len(ds)] for i in range(args.batch_size or run.train.batch_size)])
+    amp = run.train.amp == "bf16"
+    names = label_modules(model, args.depth)
+
+    def step() -> None:
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
+            outputs = model(batch)
+        with record_function("step::loss"):
+            total, _ = losses_of_outputs(outputs, criterion, batch, run)
+        with record_function("step::backward"):
+            optimizer.zero_grad(set_to_none=True)
+            total.backward()
+        with record_function("step::clip+optimizer"):  # as fiptr.train does
+            torch.nn.utils.clip_grad_norm_(model.parameters(), run.train.grad_clip)
+            optimizer.step()
+
+    step()  # warm-up
+    t0 = time.perf_counter()
+    for _ in range(args.steps):
+        step()
+    plain_s = (time.perf_counter() - t0) / args.steps
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(args.steps):
+            step()
+    events = prof.key_averages()
+    total_us = sum(e.self_cpu_time_total for e in events) / args.steps
+    lines = [f"# Training step profile: {args.input}, preset {args.preset}, amp {args.amp}, batch "
+             f"{len(batch['instance'])}, {torch.get_num_threads()} threads", "",
+             f"{plain_s:.2f} s per step without the profiler; {total_us / 1e6:.2f} s of CPU time per step under it.",
+             "", "## By module (forward, self + children) and step phase", "", "| range | ms per step | % |",
+             "|---|---|---|"]  # fmt: skip
+    ranges = {e.key: e.cpu_time_total / args.steps for e in events if e.key in names or e.key.startswith("step::")}
+    for key in names + ["step::loss", "step::backward", "step::clip+optimizer"]:
+        if key in ranges:
+            us = ranges[key]
+            lines.append(f"| `{key.split('::', 1)[1]}` | {us / 1e3:.0f} | {100 * us / total_us:.1f} |")
+    lines += ["", f"## By operator (self CPU time, top {args.top})", "", "| operator | calls per step | ms per step | % |",
+              "|---|---|---|---|"]  # fmt: skip
+    ops = sorted((e for e in events if "::" in e.key and not e.key.startswith(("module::", "step::"))),
+                 key=lambda e: -e.self_cpu_time_total)  # fmt: skip
+    for e in ops[: args.top]:
+        us = e.self_cpu_time_total / args.steps
+        lines.append(f"| `{e.key}` | {e.count // args.steps} | {us / 1e3:.1f} | {100 * us / total_us:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", type=Path, required=True)
+    p.add_argument("--preset", choices=sorted(PRESETS), default="small")
+    p.add_argument("--input", choices=["oracle-bev", "cameras"], default="oracle-bev")
+    p.add_argument("--amp", choices=["none", "bf16"], default="none")
+    p.add_argument("--batch-size", type=int)
+    p.add_argument("--steps", type=int, default=2)
+    p.add_argument("--depth", type=int, default=2, help="module names down to this many dots")
+    p.add_argument("--top", type=int, default=25)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--out", type=Path, help="also write the tables here (markdown)")
+    args = p.parse_args(argv)
+    text = profile_step(args)
+    print(text)
+    if args.out:
+        write_text_atomic(args.out, text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

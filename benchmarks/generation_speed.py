@@ -21,7 +21,7 @@ from simdata.config import PRESETS, SCENARIOS
 from simdata.generate import EpisodeSpec, simulate_and_render
 from simdata.geometry import BEVGrid
 from simdata.sample import build_labels, window_presents
-from simdata.storage import write_npz_atomic
+from simdata.storage import write_shard
 
 
 def measure(preset: str, scenario: str, episodes: int, frames: int) -> dict[str, float]:
@@ -38,7 +38,7 @@ def measure(preset: str, scenario: str, episodes: int, frames: int) -> dict[str,
         n_frames += len(arrays["ego_pose"])
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            write_npz_atomic(Path(tmp) / "ep.npz", arrays)
+            write_shard(Path(tmp) / "ep.npz", arrays)
             write_s += time.perf_counter() - t0
         presents = window_presents(len(arrays["ego_pose"]), cfg.labels)
         t0 = time.perf_counter()

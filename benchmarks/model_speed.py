@@ -3,6 +3,7 @@ included), parameters, peak memory, FLOPs per sample and the achieved FLOP/s as 
 measured in the same run. FipTR and the dense baseline alike.
 
     python -m benchmarks.model_speed --data data/small [--preset small] [--amp none bf16] [--plain-step]
+    python -m benchmarks.model_speed --data data/small --baseline REV --baseline-data data/small-v1  # before/after
     python -m benchmarks.model_speed --data data/small --one --input cameras --set model.kind=dense  # one row, JSON
 
 Each configuration runs in its own process (peak memory is the process's maximum resident set).
@@ -11,11 +12,15 @@ Each configuration runs in its own process (peak memory is the process's maximum
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import resource
 import subprocess
 import sys
+import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -140,16 +145,18 @@ def measure(run: RunConfig, data: Path, batch_size: int, steps: int) -> dict[str
 
 
 def measure_in_child(data: Path, preset: str, input_: str, amp: str, overrides: list[str] | tuple[str, ...],
-                     steps: int, batch_size: int | None = None) -> dict[str, Any]:  # fmt: skip
+                     steps: int, batch_size: int | None = None, tree: Path | None = None) -> dict[str, Any]:  # fmt: skip
     """One configuration in its own process (its own peak memory); the JSON it prints (no matmul reference:
-    the caller measures that once, see with_reference)."""
+    the caller measures that once, see with_reference). With `tree`, the code of that checkout runs it."""
     cmd = [sys.executable, "-m", "benchmarks.model_speed", "--data", str(data), "--preset", preset, "--steps",
-           str(steps), "--one", "--no-reference", "--input", input_, "--amp", amp]  # fmt: skip
+           str(steps), "--one", "--input", input_, "--amp", amp]  # fmt: skip
+    cmd += [] if tree else ["--no-reference"]  # an older checkout may not know the flag (and measures its own)
     for kv in overrides:
         cmd += ["--set", kv]
     if batch_size:
         cmd += ["--batch-size", str(batch_size)]
-    done = subprocess.run(cmd, capture_output=True, text=True)
+    env = {**os.environ, "PYTHONPATH": str(tree)} if tree else None
+    done = subprocess.run(cmd, capture_output=True, text=True, cwd=tree, env=env)
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{done.stderr[-2000:]}")
     return json.loads(done.stdout.splitlines()[-1])
@@ -181,6 +188,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-reference", action="store_true", help="with --one: leave out the matmul reference")
     parser.add_argument("--plain-step", action="store_true", help="also measure each row with the plain step")
     parser.add_argument("--only", action="append", choices=[name for name, *_ in ROWS], help="these rows only")
+    parser.add_argument("--baseline", metavar="REV", help="also measure each row with the code of this git revision "
+                        "(checked out in a temporary worktree), for the ratio of one run on one machine")
+    parser.add_argument("--baseline-data", type=Path, help="the dataset the baseline reads (an older storage format)")
     args = parser.parse_args(argv)
     if args.one:
         run = run_config(args.preset, args.input, args.amp[0], args.set)
@@ -199,12 +209,31 @@ def main(argv: list[str] | None = None) -> int:
         for amp in args.amp:
             r = measure_in_child(args.data, args.preset, input_, amp, overrides, args.steps, args.batch_size)
             print(table_row(name, with_reference(r, references[amp])), flush=True)
+            if args.baseline:
+                with baseline_tree(args.baseline) as tree:
+                    base = measure_in_child(args.baseline_data or args.data, args.preset, input_, amp, overrides,
+                                            args.steps, args.batch_size, tree=tree)  # fmt: skip
+                ratio = r["train_samples_per_s"] / base["train_samples_per_s"]
+                print(table_row(f"{name}, at {args.baseline} ({ratio:.2f}x)", with_reference(base, references[amp])),
+                      flush=True)  # fmt: skip
             if args.plain_step:
                 plain = measure_in_child(args.data, args.preset, input_, amp, (*overrides, *PLAIN_STEP), args.steps,
                                          args.batch_size)  # fmt: skip
                 ratio = r["train_samples_per_s"] / plain["train_samples_per_s"]
                 print(table_row(f"{name}, plain step ({ratio:.2f}x)", with_reference(plain, references[amp])), flush=True)
     return 0
+
+
+@contextlib.contextmanager
+def baseline_tree(rev: str) -> Iterator[Path]:
+    """A temporary git worktree of `rev` (this checkout's repository), removed afterwards."""
+    with tempfile.TemporaryDirectory() as tmp:
+        tree = Path(tmp) / "tree"
+        subprocess.run(["git", "worktree", "add", "--detach", "-q", str(tree), rev], check=True)
+        try:
+            yield tree
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(tree)], check=True)
 
 
 def reference_note(r: dict[str, Any]) -> str:

@@ -98,6 +98,16 @@ class ContextCNN(nn.Module):
         return out
 
 
+def upsample_masks(logits: torch.Tensor, stride: int) -> torch.Tensor:
+    """Mask logits [..., T, h, w] of the predictor's grid -> [..., T, h * stride, w * stride] of the label grid,
+    bilinearly; each mask on its own, so upsampling some queries' masks equals picking them from all upsampled."""
+    if stride == 1:
+        return logits
+    *lead, h, w = logits.shape
+    up = F.interpolate(logits.reshape(-1, 1, h, w), scale_factor=stride, mode="bilinear", align_corners=False)
+    return up.view(*lead, h * stride, w * stride)
+
+
 class MaskHead(nn.Module):
     """One frame's masks: logits[b, q, h, w] = MLP(query)[b, q] . ContextCNN(F_t)[b, :, h, w]."""
 
@@ -180,7 +190,10 @@ class InstanceMasksDecoder(nn.Module):
             raise ValueError(f"decoder expects {self.frames} frames of BEV features, got {T}")
         if self.bev_pos.shape[-2:] != (H, W):
             raise ValueError(f"decoder was built for a {tuple(self.bev_pos.shape[-2:])} BEV map, got {(H, W)}")
-        f0 = features[:, 0] + self.bev_pos.to(features.dtype) if self.f0_positional else features[:, 0]
+        # unbind, not features[:, t] per frame: its backward stacks the frames' gradients, where T selects would
+        # each fill a zero tensor of the whole [B, T, C, H, W] (5 such fills were ~6 % of a CPU training step)
+        per_frame = features.unbind(1)
+        f0 = per_frame[0] + self.bev_pos.to(features.dtype) if self.f0_positional else per_frame[0]
         device = features.device.type
         extra: dict[str, torch.Tensor] = {}
         if self.selection is None:
@@ -200,6 +213,6 @@ class InstanceMasksDecoder(nn.Module):
                 boxes = torch.cat([centre_to_metres(centre, self.bev_range), reg[..., 2:]], dim=-1)
             per_layer.append({"pred_logits": logits, "pred_boxes": boxes})
             reference = centre.detach()  # iterative refinement; no gradient through the reference chain
-        frames = [f0] + [features[:, t] for t in range(1, T)]
+        frames = [f0, *per_frame[1:]]
         masks = torch.stack([head(query, frames[t]) for t, head in enumerate(self.mask_heads)], dim=2)
         return {**per_layer[-1], "aux_outputs": per_layer[:-1], "pred_masks": masks, **extra}

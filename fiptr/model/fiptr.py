@@ -12,7 +12,7 @@ from torch import nn
 from fiptr.config import ModelConfig
 from fiptr.model.box_coder import encode_boxes
 from fiptr.model.conv_predictors import CNNFuturePredictor, RNNFuturePredictor
-from fiptr.model.decoder import InstanceMasksDecoder
+from fiptr.model.decoder import InstanceMasksDecoder, upsample_masks
 from fiptr.model.encoder import build_encoder
 from fiptr.model.inference import predict_instances, score_weighted_masks
 from fiptr.model.predictor import FlowAwareBEVPredictor
@@ -39,7 +39,9 @@ class InstancePredictionModel(nn.Module):
 
 class FipTR(InstancePredictionModel):
     """forward(batch) -> the decoder's outputs (see InstanceMasksDecoder) plus
-    pred_flow [B, T_out, 2, H, W] (backward flow of t = 1..T_out, cells), for the camera track
+    pred_flow [B, T_out, 2, H, W] (backward flow of t = 1..T_out, cells); with bev_stride s > 1 in training mode
+    pred_masks carries no gradient and pred_masks_coarse [B, Q, T, H/s, W/s] with mask_stride s are what the
+    loss trains (SetCriterion upsamples the matched queries' masks); for the camera track
     depth_logits [B, T_in, N, D, h', w'], and with a bev_seg head bev_seg_logits [B, H, W] (t = 0 occupancy)."""
 
     def __init__(
@@ -64,9 +66,16 @@ class FipTR(InstancePredictionModel):
         out = self.decoder(predicted["features"])
         out["pred_flow"] = predicted["flow"]
         if s > 1:  # back to the label grid: mask logits bilinearly, the flow also from coarse cells to label cells
-            B, Q, T, h, w = out["pred_masks"].shape
-            up = F.interpolate(out["pred_masks"].flatten(1, 2), scale_factor=s, mode="bilinear", align_corners=False)
-            out["pred_masks"] = up.view(B, Q, T, h * s, w * s)
+            B, _, T, h, w = out["pred_masks"].shape
+            if self.training:
+                # The loss reads only the matched queries' masks and upsamples just those (SetCriterion.loss_masks);
+                # the matcher reads every query's, without gradient. Upsampling all of them with gradient cost
+                # ~15 % of a CPU training step, mostly in the backward of masks nobody is trained on.
+                out["pred_masks_coarse"], out["mask_stride"] = out["pred_masks"], s
+                with torch.no_grad():
+                    out["pred_masks"] = upsample_masks(out["pred_masks"], s)
+            else:
+                out["pred_masks"] = upsample_masks(out["pred_masks"], s)
             flow = F.interpolate(out["pred_flow"].flatten(1, 2), scale_factor=s, mode="bilinear", align_corners=False)
             out["pred_flow"] = s * flow.view(B, -1, 2, h * s, w * s)
         if "depth_logits" in encoded:

@@ -22,6 +22,7 @@ from torch import Tensor, nn
 
 from fiptr.config import MASK_LOSSES, LossConfig, MatcherConfig
 from fiptr.model.box_coder import CODE_WEIGHTS, BEVRange
+from fiptr.model.decoder import upsample_masks
 from fiptr.model.matcher import FutureInstanceMatcher, Indices, build_matcher
 from fiptr.model.query_selection import objectness_loss, objectness_targets
 
@@ -137,12 +138,14 @@ class SetCriterion(nn.Module):
         return ((pred - target).abs() * self.code_weights).sum() / num
 
     def loss_masks(
-        self, masks: Tensor, targets: list[dict[str, Tensor]], indices: Indices, num: float
+        self, masks: Tensor, targets: list[dict[str, Tensor]], indices: Indices, num: float, stride: int = 1
     ) -> dict[str, Tensor]:
         """Per-cell focal/BCE (mean over the H x W cells of a frame) and dice of matched queries' (B, Q, T, H, W)
-        mask logits, both summed over frames and matched queries, / num."""
+        mask logits, both summed over frames and matched queries, / num. With stride > 1 `masks` are on a grid
+        `stride` times coarser than the targets' and the matched ones are upsampled first (decoder.upsample_masks)."""
         batch, src, _ = _batch_indices(indices, masks.device)
-        pred = masks[batch, src].float()  # (M, T, H, W); only matched queries: unmatched ones get no mask loss
+        # (M, T, H, W); only matched queries: unmatched ones get no mask loss
+        pred = upsample_masks(masks[batch, src].float(), stride)
         target = self._gather(targets, "masks", indices).to(pred)  # (M, T, H, W)
         if pred.numel() == 0:
             zero = masks.sum() * 0.0  # keeps the graph, so every parameter still gets a (zero) gradient
@@ -209,7 +212,9 @@ class SetCriterion(nn.Module):
             "loss_cls": self.loss_cls(outputs["pred_logits"], targets, indices, num),
             "loss_box": self.loss_box(outputs["pred_boxes"], targets, indices, num),
         }
-        if "pred_masks" in outputs:
+        if "pred_masks_coarse" in outputs:  # FipTR in training mode with bev_stride > 1
+            losses.update(self.loss_masks(outputs["pred_masks_coarse"], targets, indices, num, outputs["mask_stride"]))
+        elif "pred_masks" in outputs:
             losses.update(self.loss_masks(outputs["pred_masks"], targets, indices, num))
         if flow is not None and "pred_flow" in outputs:
             if flow_mask is None:

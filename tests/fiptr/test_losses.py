@@ -258,3 +258,29 @@ def test_flow_target_needs_its_mask_and_labels_must_fit(batch):
     bad = [dict(t, labels=torch.full_like(t["labels"], K)) for t in targets]
     with pytest.raises((ValueError, IndexError)):
         SetCriterion(num_classes=K, matcher=FutureInstanceMatcher(mode="none"))(outputs, bad)
+
+
+def test_coarse_masks_upsampled_after_matching_give_the_losses_and_gradients_of_upsampling_all():
+    """FipTR in training with bev_stride 2 hands the criterion its coarse mask logits: the matched queries'
+    masks upsampled there must train exactly as if every query's had been upsampled first (the old path)."""
+    from fiptr.model.decoder import upsample_masks
+
+    gen = torch.Generator().manual_seed(5)
+    targets = make_targets(gen)
+    B, Q = 2, 6
+    head = {"pred_logits": torch.randn(B, Q, K, generator=gen), "pred_boxes": torch.rand(B, Q, 10, generator=gen)}
+    coarse = (torch.randn(B, Q, T, H // 2, W // 2, generator=gen) * 3).requires_grad_()
+    full = upsample_masks(coarse, 2)  # (B, Q, T, H, W)
+    assert full.shape[-2:] == (H, W)
+    # each mask upsampled on its own: picking after upsampling is upsampling after picking
+    assert torch.equal(upsample_masks(coarse[1, 2:4], 2), full[1, 2:4])
+    old = criterion()({**head, "pred_masks": full}, targets)
+    (old["loss_mask"] + old["loss_dice"]).backward()
+    grad_old, coarse.grad = coarse.grad.clone(), None
+    new = criterion()({**head, "pred_masks": full.detach(), "pred_masks_coarse": coarse, "mask_stride": 2}, targets)
+    (new["loss_mask"] + new["loss_dice"]).backward()
+    assert old.keys() == new.keys()
+    for k in old:
+        torch.testing.assert_close(new[k], old[k], rtol=1e-6, atol=0.0, msg=k)
+    torch.testing.assert_close(coarse.grad, grad_old, rtol=1e-5, atol=1e-9)
+    assert coarse.grad.abs().sum() > 0

@@ -129,9 +129,9 @@ def run_speed_suite(*, preset: str, out: Path, data: Path | None, progress: bool
     """The `speed` suite: benchmarks.model_speed's rows (FipTR and the dense baseline on both tracks; each in its
     own process) and the generator's frames/s per scenario, one record each; resumes like the others. The bf16
     matmul reference is measured once per call, before the first row that needs it."""
-    from benchmarks import generation_speed, model_speed
     import torch
 
+    from benchmarks import generation_speed, model_speed
     from benchmarks.model_speed import MATMUL_SIZES
     from simdata.config import SCENARIOS
 
@@ -409,9 +409,6 @@ def write_reports(out: Path, suite: Suite, records: list[dict[str, Any]]) -> Non
         lines += ["", "![IoU and VPQ against the horizon](horizon.png)"]
     lines += [f"![FipTR and the dense baseline, {t}](qualitative_{t}.png)" for t in ("oracle-bev", "cameras")
               if (out / f"qualitative_{t}.png").exists()]  # fmt: skip
-    notes = sorted({reference_note(r) for r in models if "matmul_n" in r})
-    if notes:
-        lines += ["", "Achieved FLOP/s are a fraction of the " + "; ".join(notes) + "."]
     if records:
         lines += ["", f"Machine: {records[-1].get('machine', '?')}."]
     write_text_atomic(out / "RESULTS.md", "\n".join(lines) + "\n")

@@ -30,6 +30,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from fiptr.config import PRESETS, RunConfig
 from fiptr.model.fiptr import build_model
+from fiptr.precision import uses_bf16
 from fiptr.train import build_optimizer, build_training_criterion, compute_losses, to_training_layout
 from simdata.config import apply_overrides
 from simdata.dataset import SimBEVDataset, collate
@@ -71,7 +72,8 @@ def matmul_flops_per_s(dtype: torch.dtype = torch.float32, sizes: tuple[int, ...
 
 def with_reference(result: dict[str, Any], reference: dict[str, Any]) -> dict[str, Any]:
     """A measured row with the matmul reference and the fraction of it the model achieves."""
-    return {**result, **reference, "fraction_of_matmul": result["achieved_gflops_per_s"] / reference["matmul_gflops_per_s"]}
+    fraction = result["achieved_gflops_per_s"] / reference["matmul_gflops_per_s"]
+    return {**result, **reference, "fraction_of_matmul": fraction}
 
 
 def reference_dtype(amp: str) -> torch.dtype:
@@ -98,7 +100,7 @@ def measure(run: RunConfig, data: Path, batch_size: int, steps: int) -> dict[str
     criterion = build_training_criterion(run, ds.grid)
     optimizer = build_optimizer(model, run)
     batch = collate([ds[i * 7 % len(ds)] for i in range(batch_size)])
-    amp = run.train.amp == "bf16"
+    amp = uses_bf16(run.train.amp, "cpu")
 
     def train_step() -> None:  # fiptr.train's step
         total, _ = compute_losses(model, criterion, batch, run, amp)
@@ -145,11 +147,12 @@ def measure(run: RunConfig, data: Path, batch_size: int, steps: int) -> dict[str
 
 
 def measure_in_child(data: Path, preset: str, input_: str, amp: str, overrides: list[str] | tuple[str, ...],
-                     steps: int, batch_size: int | None = None, tree: Path | None = None) -> dict[str, Any]:  # fmt: skip
+                     steps: int, batch_size: int | None = None,
+                     tree: Path | None = None) -> dict[str, Any]:  # fmt: skip
     """One configuration in its own process (its own peak memory); the JSON it prints (no matmul reference:
-    the caller measures that once, see with_reference). With `tree`, the code of that checkout runs it."""
-    cmd = [sys.executable, "-m", "benchmarks.model_speed", "--data", str(data), "--preset", preset, "--steps",
-           str(steps), "--one", "--input", input_, "--amp", amp]  # fmt: skip
+    the caller measures that once, see with_reference). With `tree`, that checkout's code measures it."""
+    cmd = [sys.executable, "-m", "benchmarks.model_speed", "--data", str(Path(data).resolve()), "--preset", preset,
+           "--steps", str(steps), "--one", "--input", input_, "--amp", amp]  # fmt: skip
     cmd += [] if tree else ["--no-reference"]  # an older checkout may not know the flag (and measures its own)
     for kv in overrides:
         cmd += ["--set", kv]
@@ -189,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--plain-step", action="store_true", help="also measure each row with the plain step")
     parser.add_argument("--only", action="append", choices=[name for name, *_ in ROWS], help="these rows only")
     parser.add_argument("--baseline", metavar="REV", help="also measure each row with the code of this git revision "
-                        "(checked out in a temporary worktree), for the ratio of one run on one machine")
+                        "(checked out in a temporary worktree), for the ratio of one run on one machine")  # fmt: skip
     parser.add_argument("--baseline-data", type=Path, help="the dataset the baseline reads (an older storage format)")
     args = parser.parse_args(argv)
     if args.one:
@@ -200,8 +203,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(result))
         return 0
     references = {amp: matmul_flops_per_s(reference_dtype(amp)) for amp in args.amp}
-    print(f"preset {args.preset}; {torch.get_num_threads()} threads; one process per row; "
-          + "; ".join(reference_note(r) for r in references.values()) + "\n")
+    notes = "; ".join(reference_note(r) for r in references.values())
+    print(f"preset {args.preset}; {torch.get_num_threads()} threads; one process per row; {notes}\n")
     print("\n".join(table_header()))
     for name, input_, overrides in ROWS:
         if args.only and name not in args.only:
@@ -220,7 +223,8 @@ def main(argv: list[str] | None = None) -> int:
                 plain = measure_in_child(args.data, args.preset, input_, amp, (*overrides, *PLAIN_STEP), args.steps,
                                          args.batch_size)  # fmt: skip
                 ratio = r["train_samples_per_s"] / plain["train_samples_per_s"]
-                print(table_row(f"{name}, plain step ({ratio:.2f}x)", with_reference(plain, references[amp])), flush=True)
+                row = table_row(f"{name}, plain step ({ratio:.2f}x)", with_reference(plain, references[amp]))
+                print(row, flush=True)
     return 0
 
 
@@ -237,8 +241,9 @@ def baseline_tree(rev: str) -> Iterator[Path]:
 
 
 def reference_note(r: dict[str, Any]) -> str:
+    sizes = ", ".join(map(str, MATMUL_SIZES))
     return (f"{r['matmul_dtype']} matmul reference {r['matmul_gflops_per_s']:.0f} GFLOP/s (best of "
-            f"{r['matmul_repeats']} after a warm-up, at n = {r['matmul_n']} of {', '.join(map(str, MATMUL_SIZES))})")
+            f"{r['matmul_repeats']} after a warm-up, at n = {r['matmul_n']} of {sizes})")  # fmt: skip
 
 
 if __name__ == "__main__":

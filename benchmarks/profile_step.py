@@ -23,6 +23,7 @@ from torch.profiler import ProfilerActivity, profile, record_function
 from benchmarks.model_speed import run_config
 from fiptr.config import PRESETS
 from fiptr.model.fiptr import build_model
+from fiptr.precision import uses_bf16
 from fiptr.train import build_optimizer, build_training_criterion, losses_of_outputs, to_training_layout
 from simdata.dataset import SimBEVDataset, collate
 from simdata.storage import write_text_atomic
@@ -30,22 +31,21 @@ from simdata.storage import write_text_atomic
 
 def label_modules(model: nn.Module, depth: int) -> list[str]:
     """Wrap the forward of every module down to `depth` in a record_function named after it; the names."""
-    names = []
+    names, open_ranges = [], {}
+
+    def enter(module: nn.Module, _args: Any) -> None:
+        open_ranges[id(module)] = record_function(f"module::{labels[id(module)]}").__enter__()
+
+    def leave(module: nn.Module, _args: Any, _out: Any) -> None:
+        open_ranges.pop(id(module)).__exit__(None, None, None)
+
+    labels: dict[int, str] = {}
     for name, module in model.named_modules():
-        if not name or name.count(".") >= depth:
-            continue
-        label = f"module::{name}"
-        names.append(label)
-
-        def pre(_m: nn.Module, _a: Any, label: str = label) -> None:
-            _m._prof_range = record_function(label)  # type: ignore[attr-defined]
-            _m._prof_range.__enter__()  # type: ignore[attr-defined]
-
-        def post(_m: nn.Module, _a: Any, _o: Any) -> None:
-            _m._prof_range.__exit__(None, None, None)  # type: ignore[attr-defined]
-
-        module.register_forward_pre_hook(pre)
-        module.register_forward_hook(post)
+        if name and name.count(".") < depth:
+            labels[id(module)] = name
+            names.append(f"module::{name}")
+            module.register_forward_pre_hook(enter)
+            module.register_forward_hook(leave)
     return names
 
 
@@ -57,7 +57,7 @@ def profile_step(args: argparse.Namespace) -> str:
     criterion = build_training_criterion(run, ds.grid)
     optimizer = build_optimizer(model, run)
     batch = collate([ds[i * 7 % len(ds)] for i in range(args.batch_size or run.train.batch_size)])
-    amp = run.train.amp == "bf16"
+    amp = uses_bf16(run.train.amp, "cpu")
     names = label_modules(model, args.depth)
 
     def step() -> None:
@@ -92,13 +92,17 @@ def profile_step(args: argparse.Namespace) -> str:
         if key in ranges:
             us = ranges[key]
             lines.append(f"| `{key.split('::', 1)[1]}` | {us / 1e3:.0f} | {100 * us / total_us:.1f} |")
-    lines += ["", f"## By operator (self CPU time, top {args.top})", "", "| operator | calls per step | ms per step | % |",
-              "|---|---|---|---|"]  # fmt: skip
-    ops = sorted((e for e in events if "::" in e.key and not e.key.startswith(("module::", "step::"))),
-                 key=lambda e: -e.self_cpu_time_total)  # fmt: skip
-    for e in ops[: args.top]:
-        us = e.self_cpu_time_total / args.steps
-        lines.append(f"| `{e.key}` | {e.count // args.steps} | {us / 1e3:.1f} | {100 * us / total_us:.1f} |")
+    lines += ["", f"## By operator (self CPU time, top {args.top})", "",
+              "| operator | calls per step | ms per step | % |", "|---|---|---|---|"]  # fmt: skip
+    ops: dict[str, list[float]] = {}  # the profiler may list one operator under several entries: summed
+    for e in events:
+        if "::" in e.key and not e.key.startswith(("module::", "step::")):
+            acc = ops.setdefault(e.key, [0.0, 0.0])
+            acc[0] += e.self_cpu_time_total
+            acc[1] += e.count
+    for key, (self_us, count) in sorted(ops.items(), key=lambda kv: -kv[1][0])[: args.top]:
+        us = self_us / args.steps
+        lines.append(f"| `{key}` | {int(count) // args.steps} | {us / 1e3:.1f} | {100 * us / total_us:.1f} |")
     return "\n".join(lines) + "\n"
 
 

@@ -145,11 +145,13 @@ def cmd_eval(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     ds = open_split(args, parser, state)
     if state is not None:
         from fiptr.evaluate import evaluate_model
+        from fiptr.precision import uses_bf16
 
         model, run = model_for(args, parser, state, ds)
         name = str(args.checkpoint)
-        result = evaluate_model(model, ds, device=args.device, threshold=run.model.mask_threshold,
-                                amp=run.train.amp == "bf16", progress=not args.quiet)  # fmt: skip
+        bf16 = state.get("bf16", uses_bf16(run.train.amp, args.device))  # the precision it was trained in
+        result = evaluate_model(model, ds, device=args.device, threshold=run.model.mask_threshold, amp=bf16,
+                                progress=not args.quiet)  # fmt: skip
         draw_predictions(model, ds, args.out, args.pictures, args.device, run.model.mask_threshold)
     else:
         from fiptr.baselines.reference import build_predictor
@@ -167,6 +169,7 @@ def cmd_eval(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 def cmd_diagnose(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from fiptr.diagnose import diagnose_model
     from fiptr.diagnose_picture import diagnosis_picture
+    from fiptr.precision import uses_bf16
     from simdata.show import write_png
     from simdata.storage import write_json_atomic
 
@@ -174,8 +177,9 @@ def cmd_diagnose(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
     ds = open_split(args, parser, state)
     model, run = model_for(args, parser, state, ds)
     out = args.out or args.checkpoint.with_name(f"diagnosis_{args.split}.json")
+    bf16 = state.get("bf16", uses_bf16(run.train.amp, args.device))  # the precision it was trained in
     result = diagnose_model(model, ds, threshold=run.model.mask_threshold, device=args.device, limit=args.limit,
-                            amp=run.train.amp == "bf16", progress=not args.quiet)  # fmt: skip
+                            amp=bf16, progress=not args.quiet)  # fmt: skip
     result = {**result, "checkpoint": str(args.checkpoint), "step": state["step"], "data": str(args.data),
               "split": args.split}  # fmt: skip
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -183,7 +183,7 @@ class TrainConfig:
     val_samples: int = 64  # validation IoU/VPQ on this many val samples (all of them at the end)
     workers: int = 2
     seed: int = 0
-    amp: str = "none"  # "bf16": autocast on CPU and GPU
+    amp: str = "none"  # "bf16": autocast on CPU and GPU; "auto": bf16 where the hardware has it (fiptr.precision)
     # How the step runs, not what it computes (the losses agree to float rounding): convolutions in channels-last
     # memory format (oneDNN's own layout: the camera track's step is ~15 % faster on CPU, oracle-bev unchanged)
     # and AdamW's fused kernel (one call for all parameters: 7 ms instead of 110 ms per step on CPU).
@@ -194,8 +194,8 @@ class TrainConfig:
     patience: int = 0
 
     def __post_init__(self) -> None:
-        if self.amp not in ("none", "bf16"):
-            raise ValueError(f"train.amp must be 'none' or 'bf16', got {self.amp!r}")
+        if self.amp not in ("none", "bf16", "auto"):
+            raise ValueError(f"train.amp must be 'none', 'bf16' or 'auto', got {self.amp!r}")
         if self.steps < 1 or self.batch_size < 1:
             raise ValueError("train.steps and train.batch_size must be >= 1")
         if self.patience < 0:
@@ -257,9 +257,10 @@ PRESETS: dict[str, RunConfig] = {
         # 4,000 steps of 4 (~6 epochs): the oracle-bev learning curves flatten there (benchmarks/results/
         # small-plateau); lr 6e-4 reached VPQ 23.5/9.6 (near/far) in 1,000 steps where the paper's 2e-4 (tuned for
         # 20 epochs) reached 14.4/4.2. bf16 autocast: 1.3x the samples/s of fp32 on a CPU with AMX and no worse
-        # after 1,000 steps (IoU 38.6/35.1 vs fp32's 30.1/28.6); without AMX (avx512 only) fp32 is 1.6x faster.
+        # after 1,000 steps (IoU 38.6/35.1 vs fp32's 30.1/28.6); without AMX (avx512 only) fp32 is 1.6x faster
+        # (2x on the camera track), hence "auto".
         train=TrainConfig(
-            steps=4000, batch_size=4, lr=6e-4, warmup_steps=100, val_every=250, val_samples=64, amp="bf16"
+            steps=4000, batch_size=4, lr=6e-4, warmup_steps=100, val_every=250, val_samples=64, amp="auto"
         ),
     ),
     # The paper's sizes (200 x 200 at 0.5 m, 256 channels, 500 queries, 6 + 4 x 4 layers), for a GPU.

@@ -17,7 +17,7 @@ import os
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import torch
 from torch import nn
@@ -31,12 +31,14 @@ from fiptr.evaluate import evaluate_model
 from fiptr.model import MODEL_REVISION
 from fiptr.model.fiptr import InstancePredictionModel, build_model, build_targets
 from fiptr.model.losses import bev_segmentation_loss, build_criterion, weighted_sum
+from fiptr.precision import uses_bf16
 from simdata.config import CLASSES, DatasetConfig, differing_fields, from_dict, to_dict
 from simdata.dataset import SimBEVDataset, collate
 from simdata.geometry import BEVGrid
 from simdata.storage import write_text_atomic
 
 CHECKPOINT = "checkpoint.pt"
+ModuleT = TypeVar("ModuleT", bound=nn.Module)
 METRICS = "metrics.jsonl"
 
 
@@ -92,9 +94,11 @@ def lr_factor(step: int, run: RunConfig) -> float:
     return t.min_lr_ratio + (1 - t.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
 
 
-def to_training_layout(model: nn.Module, run: RunConfig) -> nn.Module:
+def to_training_layout(model: ModuleT, run: RunConfig) -> ModuleT:
     """The model in the memory format its step runs fastest in (TrainConfig.channels_last); the same weights."""
-    return model.to(memory_format=torch.channels_last) if run.train.channels_last else model
+    if run.train.channels_last:
+        model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # torch's stubs lack the keyword
+    return model
 
 
 def build_optimizer(model: nn.Module, run: RunConfig) -> torch.optim.Optimizer:
@@ -253,6 +257,7 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
     step = 0
     best = {"step": 0, "score": -math.inf}  # the best validation VPQ so far, for train.patience
     ckpt_path = out_dir / CHECKPOINT
+    stored_bf16 = None
     if resume and ckpt_path.exists():
         state = load_checkpoint(ckpt_path, dev)
         check_resumable(state, run, ctx.world_size, ckpt_path)
@@ -262,13 +267,15 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
         scheduler.load_state_dict(state["scheduler"])
         step = int(state["step"])
         best = state.get("best", best)
+        stored_bf16 = state.get("bf16")  # absent before train.amp "auto": then the config's amp decides
         torch.set_rng_state(state["rng"]["torch"])
         if ctx.is_main:
             truncate_metrics(out_dir / METRICS, step)
     trained: nn.Module = model
     if ctx.distributed:
         trained = DistributedDataParallel(distributed.sync_batchnorm(model, dev))
-    amp = run.train.amp == "bf16"
+    # "auto" is resolved once per run and kept in its checkpoint: a run resumed on other hardware keeps its precision
+    amp = uses_bf16(run.train.amp, dev) if stored_bf16 is None else bool(stored_bf16)
     sampler = StepSampler(len(ds), batch_size=run.train.batch_size, seed=run.train.seed, start_step=step,
                           rank=ctx.rank, world_size=ctx.world_size)  # fmt: skip
     loader = DataLoader(
@@ -352,7 +359,8 @@ def validate_and_save(model: InstancePredictionModel, val: SimBEVDataset, run: R
     log.flush()
     state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
              "step": step, "config": to_dict(run), "data_config": to_dict(data_cfg), "world_size": ctx.world_size,
-             "rng": {"torch": torch.get_rng_state()}, "best": dict(best), "model_revision": MODEL_REVISION}  # fmt: skip
+             "rng": {"torch": torch.get_rng_state()}, "best": dict(best), "model_revision": MODEL_REVISION,
+             "bf16": amp}  # fmt: skip
     save_checkpoint(ckpt_path, state)
     return result
 

@@ -110,7 +110,9 @@ class SimBEVDataset(Dataset):
             if self.augment:
                 images = self._augment(images, np.random.default_rng([self.seed, epoch, i]))
             T_in = images.shape[0]
-            sample["images"] = (images - IMAGE_MEAN[:, None, None]) / IMAGE_STD[:, None, None]
+            images -= IMAGE_MEAN[:, None, None]  # in place: at `paper` each temporary is 40 MB
+            images /= IMAGE_STD[:, None, None]
+            sample["images"] = images
             sample["intrinsics"] = np.repeat(shard["intrinsics"][None], T_in, 0).astype(np.float32)
             sample["cam2ego"] = np.repeat(shard["cam2ego"][None], T_in, 0).astype(np.float32)
             sample["depth"] = frames["depth"].astype(np.float32)

@@ -3,7 +3,7 @@
 A shard stores the per-frame camera arrays (`FRAME_KEYS`: images, depth, camera instance ids) one member per
 frame, `images.0007.npy` for frame 7, because a zip member is read and inflated on its own: a training sample
 decodes the 3 frames it uses, not the episode's 40 (format version 1 kept one member per array, ~18 MB of
-inflating per sample at `small`). Everything else is one member per array.
+inflating per sample at `small`; benchmarks.loader_speed). Everything else is one member per array.
 
 Shards are written byte-deterministically (fixed zip timestamps, fixed member order), so the same seed and
 config give the same SHA-256. Every write goes to a temporary name in the same folder and is renamed when
@@ -16,8 +16,8 @@ import hashlib
 import json
 import os
 import zipfile
-from pathlib import Path
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np

@@ -270,3 +270,25 @@ def test_the_fast_step_options_train_the_same_run_as_the_plain_step(data, tmp_pa
     wb = load_checkpoint(tmp_path / "plain" / "checkpoint.pt")["model"]
     for k in wa:
         torch.testing.assert_close(wa[k], wb[k], rtol=1e-3, atol=reach, msg=k)
+
+
+def test_auto_precision_is_decided_once_and_kept_by_a_resumed_run(data, tmp_path, monkeypatch):
+    from fiptr import precision
+
+    run = run_cfg(steps=4, val_every=2)
+    run = dataclasses.replace(run, train=dataclasses.replace(run.train, amp="auto"))
+    monkeypatch.setattr(precision, "cpu_flags", lambda: {"amx_bf16"})
+    train(dataclasses.replace(run, train=dataclasses.replace(run.train, steps=2)), data, tmp_path / "r", progress=False)
+    assert load_checkpoint(tmp_path / "r" / "checkpoint.pt")["bf16"] is True
+    monkeypatch.setattr(precision, "cpu_flags", lambda: set())  # resumed on a machine without bf16
+    seen = []
+    real = train_module.compute_losses
+    monkeypatch.setattr(train_module, "compute_losses", lambda *a, **k: seen.append(a[4]) or real(*a, **k))
+    # the same config with 4 steps: --resume continues the 2-step run's checkpoint as a longer run would
+    state = load_checkpoint(tmp_path / "r" / "checkpoint.pt")
+    state["config"]["train"]["steps"] = 4
+    train_module.save_checkpoint(tmp_path / "r" / "checkpoint.pt", state)
+    train(run, data, tmp_path / "r", resume=True, progress=False)
+    assert seen == [True, True] and load_checkpoint(tmp_path / "r" / "checkpoint.pt")["bf16"] is True
+    train(run, data, tmp_path / "fresh", progress=False)  # a new run on this machine decides anew
+    assert load_checkpoint(tmp_path / "fresh" / "checkpoint.pt")["bf16"] is False

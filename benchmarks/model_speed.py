@@ -4,6 +4,7 @@ measured in the same run. FipTR and the dense baseline alike.
 
     python -m benchmarks.model_speed --data data/small [--preset small] [--amp none bf16] [--plain-step]
     python -m benchmarks.model_speed --data data/small --baseline REV --baseline-data data/small-v1  # before/after
+    python -m benchmarks.model_speed --data data/paper --preset paper --device cuda  # benchmarks/gpu_check.sh
     python -m benchmarks.model_speed --data data/small --one --input cameras --set model.kind=dense  # one row, JSON
 
 Each configuration runs in its own process (peak memory is the process's maximum resident set).
@@ -31,7 +32,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from fiptr.config import PRESETS, RunConfig
 from fiptr.model.fiptr import build_model
 from fiptr.precision import uses_bf16
-from fiptr.train import build_optimizer, build_training_criterion, compute_losses, to_training_layout
+from fiptr.train import build_optimizer, build_training_criterion, compute_losses, to_device, to_training_layout
 from simdata.config import apply_overrides
 from simdata.dataset import SimBEVDataset, collate
 
@@ -80,11 +81,15 @@ def reference_dtype(amp: str) -> torch.dtype:
     return torch.bfloat16 if amp == "bf16" else torch.float32
 
 
-def timed(fn: Any, repeats: int) -> float:
+def timed(fn: Any, repeats: int, device: torch.device | None = None) -> float:
+    """Seconds per call after one warm-up call; on a GPU the queued kernels are waited for at both ends."""
+    sync = torch.cuda.synchronize if device is not None and device.type == "cuda" else (lambda: None)
     fn()
+    sync()
     t0 = time.perf_counter()
     for _ in range(repeats):
         fn()
+    sync()
     return (time.perf_counter() - t0) / repeats
 
 
@@ -92,15 +97,16 @@ def run_config(preset: str, input_: str, amp: str, overrides: list[str]) -> RunC
     return apply_overrides(PRESETS[preset], [f"model.encoder.input={input_}", f"train.amp={amp}", *overrides])
 
 
-def measure(run: RunConfig, data: Path, batch_size: int, steps: int) -> dict[str, Any]:
+def measure(run: RunConfig, data: Path, batch_size: int, steps: int, device: str = "cpu") -> dict[str, Any]:
     torch.manual_seed(0)
+    dev = torch.device(device)
     cameras = run.model.encoder.input == "cameras"
     ds = SimBEVDataset(data, "train", cameras=cameras, verify=False)
-    model = to_training_layout(build_model(run.model, ds.config), run)
-    criterion = build_training_criterion(run, ds.grid)
+    model = to_training_layout(build_model(run.model, ds.config).to(dev), run)
+    criterion = build_training_criterion(run, ds.grid).to(dev)
     optimizer = build_optimizer(model, run)
-    batch = collate([ds[i * 7 % len(ds)] for i in range(batch_size)])
-    amp = uses_bf16(run.train.amp, "cpu")
+    batch = to_device(collate([ds[i * 7 % len(ds)] for i in range(batch_size)]), dev)
+    amp = uses_bf16(run.train.amp, dev)
 
     def train_step() -> None:  # fiptr.train's step
         total, _ = compute_losses(model, criterion, batch, run, amp)
@@ -109,22 +115,22 @@ def measure(run: RunConfig, data: Path, batch_size: int, steps: int) -> dict[str
         torch.nn.utils.clip_grad_norm_(model.parameters(), run.train.grad_clip)
         optimizer.step()
 
-    step_s = timed(train_step, steps)
+    step_s = timed(train_step, steps, dev)
     model.eval()
-    one = collate([ds[0]])
+    one = to_device(collate([ds[0]]), dev)
     dense = run.model.kind == "dense"
     second: torch.nn.Module = getattr(model, "heads" if dense else "decoder")
     stages: dict[str, float] = {}
-    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
+    with torch.no_grad(), torch.autocast(dev.type, dtype=torch.bfloat16, enabled=amp):
         enc = model.encoder(one)
         bev = enc["bev"] if model.bev_stride == 1 else F.avg_pool2d(enc["bev"], model.bev_stride)
         pred = model.predictor(bev)
         out = {k: v.float() if isinstance(v, torch.Tensor) else v for k, v in model(one).items()}
-        stages["encoder"] = timed(lambda: model.encoder(one), steps)
-        stages["predictor"] = timed(lambda: model.predictor(bev), steps)
-        stages["decoder"] = timed(lambda: second(pred["features"]), steps)  # the dense heads for the dense model
-        stages["post-processing"] = timed(lambda: model.instances(out, run.model.mask_threshold), steps)
-        stages["total"] = timed(lambda: model.instances(model(one), run.model.mask_threshold), steps)
+        stages["encoder"] = timed(lambda: model.encoder(one), steps, dev)
+        stages["predictor"] = timed(lambda: model.predictor(bev), steps, dev)
+        stages["decoder"] = timed(lambda: second(pred["features"]), steps, dev)  # the dense heads for the dense model
+        stages["post-processing"] = timed(lambda: model.instances(out, run.model.mask_threshold), steps, dev)
+        stages["total"] = timed(lambda: model.instances(model(one), run.model.mask_threshold), steps, dev)
     # FlopCounterMode's module tracker trips over parameters that require grad inside a no_grad region (the
     # BEVFormer encoder's past frames): count with frozen parameters instead, after the timing
     model.requires_grad_(False)
@@ -143,17 +149,20 @@ def measure(run: RunConfig, data: Path, batch_size: int, steps: int) -> dict[str
         "achieved_gflops_per_s": flops / stages["total"] / 1e9,
         "peak_rss_MiB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "threads": torch.get_num_threads(),
+        "device": torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu",
+        **({"peak_gpu_MiB": torch.cuda.max_memory_allocated(dev) / 2**20} if dev.type == "cuda" else {}),
     }
 
 
 def measure_in_child(data: Path, preset: str, input_: str, amp: str, overrides: list[str] | tuple[str, ...],
-                     steps: int, batch_size: int | None = None,
-                     tree: Path | None = None) -> dict[str, Any]:  # fmt: skip
+                     steps: int, batch_size: int | None = None, tree: Path | None = None,
+                     device: str = "cpu") -> dict[str, Any]:  # fmt: skip
     """One configuration in its own process (its own peak memory); the JSON it prints (no matmul reference:
     the caller measures that once, see with_reference). With `tree`, that checkout's code measures it."""
     cmd = [sys.executable, "-m", "benchmarks.model_speed", "--data", str(Path(data).resolve()), "--preset", preset,
            "--steps", str(steps), "--one", "--input", input_, "--amp", amp]  # fmt: skip
     cmd += [] if tree else ["--no-reference"]  # an older checkout may not know the flag (and measures its own)
+    cmd += [] if device == "cpu" else ["--device", device]
     for kv in overrides:
         cmd += ["--set", kv]
     if batch_size:
@@ -188,6 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--one", action="store_true", help="measure one configuration here and print its JSON")
     parser.add_argument("--input", choices=["oracle-bev", "cameras"], default="oracle-bev", help="with --one")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="with --one")
+    parser.add_argument("--device", default="cpu", help="cpu or cuda (the matmul reference stays the CPU's)")
     parser.add_argument("--no-reference", action="store_true", help="with --one: leave out the matmul reference")
     parser.add_argument("--plain-step", action="store_true", help="also measure each row with the plain step")
     parser.add_argument("--only", action="append", choices=[name for name, *_ in ROWS], help="these rows only")
@@ -197,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.one:
         run = run_config(args.preset, args.input, args.amp[0], args.set)
-        result = measure(run, args.data, args.batch_size or run.train.batch_size, args.steps)
+        result = measure(run, args.data, args.batch_size or run.train.batch_size, args.steps, args.device)
         if not args.no_reference:
             result = with_reference(result, matmul_flops_per_s(reference_dtype(args.amp[0])))
         print(json.dumps(result))
@@ -210,7 +220,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.only and name not in args.only:
             continue
         for amp in args.amp:
-            r = measure_in_child(args.data, args.preset, input_, amp, overrides, args.steps, args.batch_size)
+            r = measure_in_child(args.data, args.preset, input_, amp, overrides, args.steps, args.batch_size,
+                                 device=args.device)  # fmt: skip
             print(table_row(name, with_reference(r, references[amp])), flush=True)
             if args.baseline:
                 with baseline_tree(args.baseline) as tree:
@@ -221,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
                       flush=True)  # fmt: skip
             if args.plain_step:
                 plain = measure_in_child(args.data, args.preset, input_, amp, (*overrides, *PLAIN_STEP), args.steps,
-                                         args.batch_size)  # fmt: skip
+                                         args.batch_size, device=args.device)  # fmt: skip
                 ratio = r["train_samples_per_s"] / plain["train_samples_per_s"]
                 row = table_row(f"{name}, plain step ({ratio:.2f}x)", with_reference(plain, references[amp]))
                 print(row, flush=True)

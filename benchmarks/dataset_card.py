@@ -18,7 +18,7 @@ import numpy as np
 from simdata.config import CLASSES, DatasetConfig, from_dict
 from simdata.geometry import VX, VY, YAW, X, Y, invert_pose, transform_boxes, wrap_angle
 from simdata.sample import LABEL_KEYS, frame_slice
-from simdata.storage import load_shard, read_manifest
+from simdata.storage import episode_path, load_shard, read_manifest
 
 
 def episode_stats(shard: dict[str, np.ndarray], cfg: DatasetConfig) -> dict[str, list[float]]:
@@ -54,7 +54,7 @@ def card(root: Path) -> str:
     tracks: dict[str, set[tuple[int, int]]] = defaultdict(set)
     counts: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
     for r in manifest["episodes"]:
-        shard = load_shard(root / r["file"], LABEL_KEYS)
+        shard = load_shard(episode_path(root, r), LABEL_KEYS)
         s = r["scenario"]
         for key, values in episode_stats(shard, cfg).items():
             per[s][key].extend(values)

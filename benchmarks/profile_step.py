@@ -96,7 +96,7 @@ def profile_step(args: argparse.Namespace) -> str:
               "| operator | calls per step | ms per step | % |", "|---|---|---|---|"]  # fmt: skip
     ops: dict[str, list[float]] = {}  # the profiler may list one operator under several entries: summed
     for e in events:
-        if "::" in e.key and not e.key.startswith(("module::", "step::")):
+        if "::" in e.key and not e.key.startswith(("module::", "step::", "autograd::", "profiler::")):  # no wrappers
             acc = ops.setdefault(e.key, [0.0, 0.0])
             acc[0] += e.self_cpu_time_total
             acc[1] += e.count

@@ -18,11 +18,10 @@ from torch.utils.data import Dataset
 from simdata.config import DatasetConfig, from_dict
 from simdata.geometry import BEVGrid
 from simdata.sample import CAMERA_KEYS, LABEL_KEYS, build_labels, window_presents
-from simdata.storage import FRAME_KEYS, DatasetError, load_shard, read_manifest, verify_shard
+from simdata.storage import FRAME_KEYS, SPLITS, DatasetError, episode_path, load_shard, read_manifest, verify_shard
 
 IMAGE_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32) * 255.0
 IMAGE_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32) * 255.0
-SPLITS = ("train", "val", "test")
 RAGGED_KEYS = ("boxes", "labels", "instance_ids", "track_ids", "future_boxes")
 
 
@@ -82,7 +81,7 @@ class SimBEVDataset(Dataset):
 
     def shard(self, k: int) -> dict[str, np.ndarray]:
         if k not in self._cache:
-            self._cache[k] = load_shard(self.root / self.records[k]["file"], self.keys)
+            self._cache[k] = load_shard(episode_path(self.root, self.records[k]), self.keys)
             while len(self._cache) > self.cache_shards:
                 self._cache.popitem(last=False)
         self._cache.move_to_end(k)
@@ -105,7 +104,7 @@ class SimBEVDataset(Dataset):
         sample = build_labels(shard, present, self.grid, self.config.labels)
         if self.cameras:
             past = range(present - self.config.labels.past_frames + 1, present + 1)
-            frames = load_shard(self.root / self.records[k]["file"], self.frame_keys, frames=past)
+            frames = load_shard(episode_path(self.root, self.records[k]), self.frame_keys, frames=past)
             images = frames["images"].astype(np.float32)  # (T_in, 6, 3, h, w)
             if self.augment:
                 images = self._augment(images, np.random.default_rng([self.seed, epoch, i]))

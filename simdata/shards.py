@@ -25,6 +25,8 @@ from simdata.storage import (
     FORMAT_VERSION,
     MANIFEST,
     DatasetError,
+    check_episode_records,
+    resolve_inside,
     sha256_file,
     write_json_atomic,
 )
@@ -160,6 +162,7 @@ def merge_shards(out: Path, sources: list[Path]) -> tuple[DatasetConfig, str | N
     first_path, first = next(iter(manifests.values()))
     count = first["shard"][1]
     for path, body in manifests.values():
+        check_episode_records(body.get("episodes"), path.parent.parent, path)  # its files inside its folder
         if body.get("format_version") != FORMAT_VERSION:
             raise DatasetError(f"{path}: field 'format_version' is {body.get('format_version')!r}, expected "
                                f"{FORMAT_VERSION}")  # fmt: skip
@@ -182,7 +185,7 @@ def merge_shards(out: Path, sources: list[Path]) -> tuple[DatasetConfig, str | N
             raise DatasetError(f"{src}: episode {rec['index']} is missing")
         if sha256_file(src) != rec["sha256"]:
             raise DatasetError(f"{src}: SHA-256 does not match its shard manifest; regenerate that shard")
-        dst = out / rec["file"]
+        dst = resolve_inside(out, rec["file"], source=src.parent, entry=f"episode {rec['index']}'s file")
         if src.resolve() != dst.resolve():
             tmp = dst.with_name(f".{dst.name}.tmp-{os.getpid()}")
             shutil.copyfile(src, tmp)

@@ -164,9 +164,9 @@ def show_sample(root: Path, index: int, out: Path, split: str = "train") -> Path
         raise IndexError(f"--index {index}: split {split!r} of {root} has {len(ds)} samples (0..{len(ds) - 1})")
     sample = {k: v.numpy() for k, v in ds[index].items()}
     record, present = ds.window(index)
-    from simdata.storage import load_shard
+    from simdata.storage import episode_path, load_shard
 
-    images = load_shard(Path(root) / record["file"], ("images",), frames=[present])["images"][0]
+    images = load_shard(episode_path(Path(root), record), ("images",), frames=[present])["images"][0]
     n = len(sample["instance_ids"])
     title = f"{split} #{index}: episode {record['index']} ({record['scenario']}), frame {present}, {n} instances"
     write_png(out, sample_picture(images, sample, ds.grid, title))

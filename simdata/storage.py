@@ -17,7 +17,7 @@ import json
 import os
 import zipfile
 from collections.abc import Sequence
-from pathlib import Path
+from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Any
 
 import numpy as np
@@ -114,6 +114,53 @@ def dataset_digest(manifest: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(held).encode()).hexdigest()
 
 
+SPLITS = ("train", "val", "test")
+_HEX = set("0123456789abcdef")
+
+
+def resolve_inside(root: Path, name: Any, *, source: Path, entry: str) -> Path:
+    """`root / name` for a file name read from `source` (a manifest), refused with DatasetError unless it stays
+    inside `root`: a relative name without '..', whose resolved path (symlinks followed) lies under root's.
+
+    A dataset is downloaded and shared, so every recorded path is hostile until this says otherwise.
+    """
+    if not isinstance(name, str) or not name.strip():
+        raise DatasetError(f"{source}: {entry} is {name!r}, expected a file name inside {root}")
+    rel = PurePosixPath(name)
+    if rel.is_absolute() or PureWindowsPath(name).is_absolute() or "\\" in name or ".." in rel.parts:
+        raise DatasetError(f"{source}: {entry} {name!r} is not a relative path inside {root} (absolute, or '..')")
+    path = Path(root) / rel
+    if not path.resolve().is_relative_to(Path(root).resolve()):
+        raise DatasetError(f"{source}: {entry} {name!r} resolves outside {root} (through a symlink)")
+    return path
+
+
+def episode_path(root: Path, record: dict[str, Any]) -> Path:
+    """The shard file of a manifest's episode record, inside `root` (resolve_inside)."""
+    entry = f"episode {record.get('index')!r}'s file"
+    return resolve_inside(root, record.get("file"), source=Path(root) / MANIFEST, entry=entry)
+
+
+def check_episode_records(episodes: Any, root: Path, source: Path) -> None:
+    """The schema of a manifest's `episodes`: a list of records whose index, file, sha256, split and frames
+    the code reads have the right types and ranges, every file inside `root`; DatasetError names the entry."""
+    if not isinstance(episodes, list):
+        raise DatasetError(f"{source}: field 'episodes' is {type(episodes).__name__}, expected a list of records")
+    for k, rec in enumerate(episodes):
+        where = f"episodes[{k}]"
+        if not isinstance(rec, dict):
+            raise DatasetError(f"{source}: {where} is {type(rec).__name__}, expected an object")
+        for key, ok, expected in (
+            ("index", lambda v: type(v) is int and v >= 0, "an integer >= 0"),
+            ("frames", lambda v: type(v) is int and v >= 1, "an integer >= 1"),
+            ("split", lambda v: v in SPLITS, f"one of {', '.join(SPLITS)}"),
+            ("sha256", lambda v: isinstance(v, str) and len(v) == 64 and set(v) <= _HEX, "64 hex digits"),
+        ):
+            if not ok(rec.get(key)):
+                raise DatasetError(f"{source}: {where}.{key} is {rec.get(key)!r}, expected {expected}")
+        resolve_inside(root, rec.get("file"), source=source, entry=f"{where}.file")
+
+
 def read_manifest(root: Path) -> dict[str, Any]:
     """Load and validate DIR/manifest.json; raise DatasetError naming what is wrong."""
     path = Path(root) / MANIFEST
@@ -136,12 +183,13 @@ def read_manifest(root: Path) -> dict[str, Any]:
     for key in ("config", "episodes"):
         if key not in manifest:
             raise DatasetError(f"{path}: missing field {key!r}")
+    check_episode_records(manifest["episodes"], Path(root), path)
     return manifest
 
 
 def verify_shard(root: Path, record: dict[str, Any]) -> Path:
     """Check that an episode's shard exists and matches its manifest checksum; return its path."""
-    path = Path(root) / record["file"]
+    path = episode_path(root, record)
     if not path.is_file():
         raise DatasetError(f"{path}: shard of episode {record['index']} is missing")
     digest = sha256_file(path)

@@ -25,8 +25,9 @@ def test_the_step_profile_names_the_models_parts_and_the_steps_phases(data, tmp_
     assert text == capsys.readouterr().out.rstrip("\n") + "\n"
     modules = [line.split("`")[1] for line in text.split("## By operator")[0].splitlines() if line.startswith("| `")]
     assert modules == ["encoder", "predictor", "decoder", "loss", "backward", "clip+optimizer"]
-    ops = [line for line in text.split("## By operator")[1].splitlines() if line.startswith("| `aten::")]
+    ops = [line for line in text.split("## By operator")[1].splitlines() if line.startswith("| `")]
     assert len(ops) == 25 and len({line.split("`")[1] for line in ops}) == 25  # one row per operator
+    assert not any(line.startswith(("| `autograd::", "| `profiler::")) for line in ops)  # no wrappers
     assert any("convolution_backward" in line for line in ops)
 
 

@@ -117,3 +117,18 @@ def test_shard_flag_is_checked(text, capsys):
     assert e.value.code == 2 and "--shard" in capsys.readouterr().err
     assert Shard.parse("3/8") == Shard(3, 8) and Shard(3, 8).holds(11) and not Shard(3, 8).holds(12)
     assert json.dumps(Shard(1, 2).manifest_name) == '"shards/1-of-2.json"'
+
+
+def test_merge_refuses_a_shard_manifest_whose_files_leave_their_folder(tmp_path):
+    out = tmp_path / "ds"
+    for i in range(2):
+        generate_dataset(CFG, out, progress=False, shard=Shard(i, 2))
+    victim = tmp_path / "victim.json"  # what a '..' in a record would have made merge write or delete
+    victim.write_text("{}")
+    path = out / "shards" / "1-of-2.json"
+    body = json.loads(path.read_text())
+    body["episodes"][0]["file"] = "../victim.npz"
+    path.write_text(json.dumps(body))
+    with pytest.raises(DatasetError, match=r"1-of-2\.json: episodes\[0\]\.file '\.\./victim\.npz' is not a relative"):
+        merge_dataset(out, [out])
+    assert victim.read_text() == "{}" and not (out / "manifest.json").exists()

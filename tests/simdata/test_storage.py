@@ -126,3 +126,56 @@ def test_the_dataset_digest_names_what_is_held_not_when_or_where():
     for change in ({"sha256": "f" * 64}, {"split": "test"}, {"file": "episodes/other.npz"}):
         changed = {**manifest, "episodes": [{**episodes[0], **change}, episodes[1]]}
         assert dataset_digest(changed) != dataset_digest(manifest)
+
+
+def _edit_manifest(root, edit):
+    path = root / "manifest.json"
+    manifest = json.loads(path.read_text())
+    edit(manifest)
+    path.write_text(json.dumps(manifest))
+
+
+@pytest.mark.parametrize(
+    ("name", "why"),
+    [("../outside.npz", "not a relative path"), ("episodes/../../outside.npz", "not a relative path"),
+     ("/etc/hostname", "not a relative path"), ("C:\\temp\\x.npz", "not a relative path"),
+     ("", "expected a file name")],
+)  # fmt: skip
+def test_a_manifest_path_that_leaves_the_dataset_is_refused_before_anything_is_read(dataset_dir, name, why):
+    canary = dataset_dir.parent / "outside.npz"
+    canary.write_bytes((dataset_dir / "episodes" / "ep000000.npz").read_bytes())  # a valid shard, outside
+
+    def edit(m):
+        m["episodes"][1]["file"] = name
+        m["episodes"][1]["sha256"] = sha256_file(canary)
+
+    _edit_manifest(dataset_dir, edit)
+    with pytest.raises(DatasetError, match=rf"manifest\.json: episodes\[1\]\.file .*{why}") as e:
+        SimBEVDataset(dataset_dir, "test")  # any split: the manifest is checked as a whole when read
+    assert len(str(e.value).splitlines()) == 1
+
+
+def test_a_symlinked_shard_that_points_outside_the_dataset_is_refused(dataset_dir):
+    outside = dataset_dir.parent / "elsewhere.npz"
+    shard = dataset_dir / "episodes" / "ep000002.npz"
+    outside.write_bytes(shard.read_bytes())
+    shard.unlink()
+    shard.symlink_to(outside)
+    with pytest.raises(DatasetError, match=r"episodes\[2\]\.file 'episodes/ep000002\.npz' resolves outside"):
+        SimBEVDataset(dataset_dir, "val")
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [(lambda m: m.update(episodes={"a": 1}), "field 'episodes' is dict, expected a list"),
+     (lambda m: m["episodes"].__setitem__(0, "ep0.npz"), r"episodes\[0\] is str, expected an object"),
+     (lambda m: m["episodes"][0].pop("sha256"), r"episodes\[0\]\.sha256 is None, expected 64 hex digits"),
+     (lambda m: m["episodes"][1].update(frames="8"), r"episodes\[1\]\.frames is '8', expected an integer >= 1"),
+     (lambda m: m["episodes"][2].update(split="dev"), r"episodes\[2\]\.split is 'dev', expected one of train"),
+     (lambda m: m["episodes"][0].update(index=-1), r"episodes\[0\]\.index is -1, expected an integer >= 0")],
+)  # fmt: skip
+def test_a_damaged_manifest_is_a_one_line_error_naming_the_entry(dataset_dir, edit, message):
+    _edit_manifest(dataset_dir, edit)
+    with pytest.raises(DatasetError, match=message) as e:
+        SimBEVDataset(dataset_dir, "train")
+    assert str(e.value).startswith(str(dataset_dir / "manifest.json")) and len(str(e.value).splitlines()) == 1

@@ -21,7 +21,7 @@ import numpy as np
 from simdata.config import preset as data_preset
 from simdata.dataset import SimBEVDataset, collate
 from simdata.generate import generate_dataset
-from simdata.storage import episode_path, load_shard
+from simdata.storage import load_shard
 
 
 class WholeEpisodeDataset(SimBEVDataset):
@@ -29,7 +29,7 @@ class WholeEpisodeDataset(SimBEVDataset):
 
     def get(self, i: int, epoch: int):  # type: ignore[no-untyped-def]
         k, _ = self.index[i]
-        load_shard(episode_path(self.root, self.records[k]), self.frame_keys)  # every frame, thrown away
+        load_shard(self.paths[k], self.frame_keys)  # every frame, thrown away
         return super().get(i, epoch)
 
 

@@ -97,16 +97,22 @@ def run_config(preset: str, input_: str, amp: str, overrides: list[str]) -> RunC
     return apply_overrides(PRESETS[preset], [f"model.encoder.input={input_}", f"train.amp={amp}", *overrides])
 
 
-def measure(run: RunConfig, data: Path, batch_size: int, steps: int, device: str = "cpu") -> dict[str, Any]:
+def training_setup(run: RunConfig, data: Path, batch_size: int, dev: torch.device) -> tuple[Any, ...]:
+    """What fiptr.train builds for its step, with one fixed batch of the train split:
+    (dataset, model, criterion, optimizer, batch, bf16). Seeded, so every measurement starts from the same weights."""
     torch.manual_seed(0)
-    dev = torch.device(device)
-    cameras = run.model.encoder.input == "cameras"
-    ds = SimBEVDataset(data, "train", cameras=cameras, verify=False)
+    ds = SimBEVDataset(data, "train", cameras=run.model.encoder.input == "cameras", verify=False)
     model = to_training_layout(build_model(run.model, ds.config).to(dev), run)
     criterion = build_training_criterion(run, ds.grid).to(dev)
     optimizer = build_optimizer(model, run)
     batch = to_device(collate([ds[i * 7 % len(ds)] for i in range(batch_size)]), dev)
-    amp = uses_bf16(run.train.amp, dev)
+    return ds, model, criterion, optimizer, batch, uses_bf16(run.train.amp, dev)
+
+
+def measure(run: RunConfig, data: Path, batch_size: int, steps: int, device: str = "cpu") -> dict[str, Any]:
+    dev = torch.device(device)
+    cameras = run.model.encoder.input == "cameras"
+    ds, model, criterion, optimizer, batch, amp = training_setup(run, data, batch_size, dev)
 
     def train_step() -> None:  # fiptr.train's step
         total, _ = compute_losses(model, criterion, batch, run, amp)

@@ -20,12 +20,9 @@ import torch
 from torch import nn
 from torch.profiler import ProfilerActivity, profile, record_function
 
-from benchmarks.model_speed import run_config
+from benchmarks.model_speed import run_config, training_setup
 from fiptr.config import PRESETS
-from fiptr.model.fiptr import build_model
-from fiptr.precision import uses_bf16
-from fiptr.train import build_optimizer, build_training_criterion, losses_of_outputs, to_training_layout
-from simdata.dataset import SimBEVDataset, collate
+from fiptr.train import losses_of_outputs
 from simdata.storage import write_text_atomic
 
 
@@ -51,13 +48,8 @@ def label_modules(model: nn.Module, depth: int) -> list[str]:
 
 def profile_step(args: argparse.Namespace) -> str:
     run = run_config(args.preset, args.input, args.amp, args.set)
-    torch.manual_seed(0)
-    ds = SimBEVDataset(args.data, "train", cameras=args.input == "cameras", verify=False)
-    model = to_training_layout(build_model(run.model, ds.config), run)
-    criterion = build_training_criterion(run, ds.grid)
-    optimizer = build_optimizer(model, run)
-    batch = collate([ds[i * 7 % len(ds)] for i in range(args.batch_size or run.train.batch_size)])
-    amp = uses_bf16(run.train.amp, "cpu")
+    batch_size = args.batch_size or run.train.batch_size
+    _, model, criterion, optimizer, batch, amp = training_setup(run, args.data, batch_size, torch.device("cpu"))
     names = label_modules(model, args.depth)
 
     def step() -> None:

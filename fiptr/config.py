@@ -14,6 +14,7 @@ ENCODERS = ("bevdet4d", "bevformer")
 INPUTS = ("cameras", "oracle-bev")
 MATCHING = ("multi", "single", "none")
 MASK_LOSSES = ("focal", "bce")
+AMPS = ("none", "bf16", "auto")  # train.amp; what "auto" means on a machine: fiptr.precision
 PREDICTORS = ("attention", "cnn", "rnn")
 MODELS = ("fiptr", "dense")
 
@@ -194,7 +195,7 @@ class TrainConfig:
     patience: int = 0
 
     def __post_init__(self) -> None:
-        if self.amp not in ("none", "bf16", "auto"):
+        if self.amp not in AMPS:
             raise ValueError(f"train.amp must be 'none', 'bf16' or 'auto', got {self.amp!r}")
         if self.steps < 1 or self.batch_size < 1:
             raise ValueError("train.steps and train.batch_size must be >= 1")

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import torch
 
-AMPS = ("none", "bf16", "auto")
+from fiptr.config import AMPS
+
 _NATIVE_BF16_FLAGS = {"amx_bf16", "avx512_bf16"}
 
 

@@ -60,6 +60,8 @@ class SimBEVDataset(Dataset):
         self.grid = BEVGrid.from_config(self.config.grid)
         self.split, self.cameras, self.augment, self.seed = split, cameras, augment, seed
         self.records = [r for r in self.manifest["episodes"] if r["split"] == split]
+        # resolved once (inside the dataset, as read_manifest checked), not per sample
+        self.paths = [episode_path(self.root, r) for r in self.records]
         if verify:
             for r in self.records:
                 verify_shard(self.root, r)
@@ -81,7 +83,7 @@ class SimBEVDataset(Dataset):
 
     def shard(self, k: int) -> dict[str, np.ndarray]:
         if k not in self._cache:
-            self._cache[k] = load_shard(episode_path(self.root, self.records[k]), self.keys)
+            self._cache[k] = load_shard(self.paths[k], self.keys)
             while len(self._cache) > self.cache_shards:
                 self._cache.popitem(last=False)
         self._cache.move_to_end(k)
@@ -104,7 +106,7 @@ class SimBEVDataset(Dataset):
         sample = build_labels(shard, present, self.grid, self.config.labels)
         if self.cameras:
             past = range(present - self.config.labels.past_frames + 1, present + 1)
-            frames = load_shard(episode_path(self.root, self.records[k]), self.frame_keys, frames=past)
+            frames = load_shard(self.paths[k], self.frame_keys, frames=past)
             images = frames["images"].astype(np.float32)  # (T_in, 6, 3, h, w)
             if self.augment:
                 images = self._augment(images, np.random.default_rng([self.seed, epoch, i]))

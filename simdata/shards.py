@@ -185,7 +185,8 @@ def merge_shards(out: Path, sources: list[Path]) -> tuple[DatasetConfig, str | N
             raise DatasetError(f"{src}: episode {rec['index']} is missing")
         if sha256_file(src) != rec["sha256"]:
             raise DatasetError(f"{src}: SHA-256 does not match its shard manifest; regenerate that shard")
-        dst = resolve_inside(out, rec["file"], source=src.parent, entry=f"episode {rec['index']}'s file")
+        source = manifests[rec["index"] % count][0]
+        dst = resolve_inside(out, rec["file"], source=source, entry=f"episode {rec['index']}'s file")
         if src.resolve() != dst.resolve():
             tmp = dst.with_name(f".{dst.name}.tmp-{os.getpid()}")
             shutil.copyfile(src, tmp)

@@ -18,7 +18,7 @@ import numpy as np
 from simdata.config import CLASSES, DatasetConfig, from_dict
 from simdata.geometry import VX, VY, YAW, X, Y, invert_pose, transform_boxes, wrap_angle
 from simdata.sample import LABEL_KEYS, frame_slice
-from simdata.storage import episode_path, load_shard, read_manifest
+from simdata.storage import episode_path, load_shard, read_manifest, write_text_atomic
 
 
 def episode_stats(shard: dict[str, np.ndarray], cfg: DatasetConfig) -> dict[str, list[float]]:
@@ -102,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     text = card(args.dir)
     print(text)
     if args.out:
-        args.out.write_text(text)
+        write_text_atomic(args.out, text)
     return 0
 
 

@@ -1,5 +1,5 @@
-"""The `fiptr` command: a table from command names to plain functions. Flags are checked before any work;
-a wrong value is a one-line error and exit code 2."""
+"""The `fiptr` command: a table from command names to plain functions. Flags are checked before any work; any
+failure, a wrong value or a fault met later (fiptr.errors), is a one-line error and exit code 2."""
 
 from __future__ import annotations
 
@@ -44,6 +44,23 @@ def int_at_least(lo: int) -> Callable[[str], int]:
 
 
 positive_int, non_negative_int = int_at_least(1), int_at_least(0)
+
+
+def device_name(text: str) -> str:
+    """An argparse type: a torch device this machine has (cpu, cuda, cuda:N)."""
+    import torch
+
+    try:
+        device = torch.device(text)
+    except RuntimeError:
+        device = None
+    if device is None or device.type not in ("cpu", "cuda"):
+        raise argparse.ArgumentTypeError(f"expected cpu, cuda or cuda:N, got {text!r}")
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise argparse.ArgumentTypeError(f"{text}: CUDA is not available on this machine")
+    if device.type == "cuda" and (device.index or 0) >= torch.cuda.device_count():
+        raise argparse.ArgumentTypeError(f"{text}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    return text
 
 
 def cmd_generate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -113,10 +130,11 @@ def open_checkpoint(args: argparse.Namespace, parser: argparse.ArgumentParser) -
 
 def open_split(args: argparse.Namespace, parser: argparse.ArgumentParser, state: dict[str, Any] | None) -> Any:
     """--split of --data, with images when the checkpoint's model reads cameras; a one-line error if it is empty."""
+    from fiptr.train import checkpoint_run
     from simdata.dataset import SimBEVDataset
     from simdata.storage import DatasetError
 
-    cameras = state is not None and state["config"]["model"]["encoder"]["input"] == "cameras"
+    cameras = state is not None and checkpoint_run(state).model.encoder.input == "cameras"
     try:
         ds = SimBEVDataset(args.data, args.split, cameras=cameras)
     except DatasetError as e:
@@ -132,7 +150,7 @@ def model_for(args: argparse.Namespace, parser: argparse.ArgumentParser, state: 
 
     try:
         check_data_compatible(state, ds.manifest["config"], args.checkpoint, args.data)
-        return model_from_checkpoint(state, args.device)
+        return model_from_checkpoint(state, args.device, args.checkpoint)
     except ValueError as e:
         fail(parser, f"--checkpoint: {e}")
 
@@ -225,8 +243,6 @@ def format_scores(name: str, r: dict) -> str:
 
 
 def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    import torch
-
     from fiptr.config import resolve_run_config
     from fiptr.train import CHECKPOINT, train
     from simdata.storage import DatasetError, read_manifest
@@ -236,8 +252,6 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         read_manifest(args.data)
     except (ValueError, DatasetError) as e:
         fail(parser, str(e))
-    if args.device.startswith("cuda") and not torch.cuda.is_available():
-        fail(parser, f"--device {args.device}: CUDA is not available on this machine")
     if (args.out / CHECKPOINT).exists() and not args.resume:
         fail(parser, f"--out {args.out}: holds a run ({CHECKPOINT}); pass --resume to continue it or choose another")
     try:
@@ -250,14 +264,10 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
 
 def cmd_bench(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    import torch
-
     from benchmarks.bench import run_suite
     from benchmarks.suites import SUITES
     from simdata.storage import DatasetError, read_manifest
 
-    if args.device.startswith("cuda") and not torch.cuda.is_available():
-        fail(parser, f"--device {args.device}: CUDA is not available on this machine")
     if args.data is not None:
         try:
             read_manifest(args.data)
@@ -269,8 +279,7 @@ def cmd_bench(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                             seeds=args.seeds, first_seed=args.first_seed, steps=args.steps, progress=not args.quiet,
                             commit=args.commit, only=tuple(args.only), report_only=args.report)  # fmt: skip
     except (RuntimeError, ValueError, DatasetError) as e:
-        print(f"fiptr bench: {e}", file=sys.stderr)
-        return 1
+        fail(parser, str(e))
     print((args.out / "RESULTS.md").read_text())
     print(f"{len(records)} runs; results in {args.out / 'results.json'}")
     return 0
@@ -322,7 +331,7 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
     what = p.add_mutually_exclusive_group(required=True)
     what.add_argument("--checkpoint", type=Path, help="RUN/checkpoint.pt written by fiptr train")
     what.add_argument("--predictor", choices=PREDICTORS)
-    p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
+    p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:1, ...")
     p.add_argument("--pictures", type=non_negative_int, default=3, help="prediction pictures to write beside --out")
     p.add_argument("--split", choices=("train", "val", "test"), default="test")
     p.add_argument("--out", type=Path, required=True, help="metrics JSON to write")
@@ -338,7 +347,7 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
     p.add_argument("--data", type=Path, required=True)
     p.add_argument("--split", choices=("train", "val", "test"), default="val")
     p.add_argument("--limit", type=positive_int, help="the first N samples of the split (default: all)")
-    p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
+    p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:1, ...")
     p.add_argument("--out", type=Path, help="JSON to write, the PNG beside it (default: RUN/diagnosis_SPLIT.json)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_diagnose)
@@ -348,7 +357,7 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
     p.add_argument("--out", type=Path, required=True, help="run folder: metrics.jsonl, checkpoint.pt")
     p.add_argument("--preset", choices=sorted(PRESETS), default="small")
     p.add_argument("--steps", type=positive_int)
-    p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
+    p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:1, ...")
     p.add_argument("--input", choices=("cameras", "oracle-bev"), default="cameras")
     p.add_argument("--encoder", choices=("bevdet4d", "bevformer"), default="bevdet4d")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
@@ -384,7 +393,7 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
         help="train seeds K to SEEDS - 1 only: a second suite process can take the later seeds of an entry",
     )
     p.add_argument("--steps", type=positive_int, help="training steps per run (default: the suite's or preset's)")
-    p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
+    p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:1, ...")
     p.add_argument("--commit", action="store_true", help="git-commit records and reports as runs finish")
     p.add_argument("--only", nargs="+", default=(), metavar="ENTRY", help="run only these entries of the suite")
     p.add_argument(
@@ -398,13 +407,28 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
     p.add_argument("--workers", type=positive_int, default=2)
     p.add_argument("--steps", type=positive_int, default=DEMO_STEPS, help="FipTR training steps")
     p.set_defaults(func=cmd_demo)
+
+    debug = "show the traceback of a failure, not its one line (or set FIPTR_DEBUG=1)"
+    parser.add_argument("--debug", action="store_true", help=debug)
+    for p in subs.values():  # after the command too; SUPPRESS keeps the top-level's value when absent here
+        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=debug)
     return parser, subs
 
 
 def main(argv: list[str] | None = None) -> int:
+    from fiptr.errors import debug_wanted, one_line
+
     parser, subs = build_parser()
     args = parser.parse_args(argv)
-    return int(args.func(args, subs[args.command]))
+    command = subs[args.command]
+    try:
+        return int(args.func(args, command))
+    except KeyboardInterrupt:
+        command.exit(130, f"{command.prog}: interrupted\n")
+    except Exception as e:
+        if debug_wanted(args.debug):
+            raise
+        fail(command, one_line(e))
 
 
 if __name__ == "__main__":

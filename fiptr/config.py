@@ -10,6 +10,8 @@ import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from simdata.config import check_numbers
+
 ENCODERS = ("bevdet4d", "bevformer")
 INPUTS = ("cameras", "oracle-bev")
 MATCHING = ("multi", "single", "none")
@@ -41,12 +43,12 @@ class EncoderConfig:
     bevformer_stride: int = 1
 
     def __post_init__(self) -> None:
+        check_numbers(self, "model.encoder.", positive=("backbone_channels", "backbone_blocks", "neck_channels",
+                      "bev_channels", "depth_bins", "bevformer_layers", "bevformer_stride"))  # fmt: skip
         if self.kind not in ENCODERS:
             raise ValueError(f"encoder.kind must be one of {', '.join(ENCODERS)}, got {self.kind!r}")
         if self.input not in INPUTS:
             raise ValueError(f"encoder.input must be one of {', '.join(INPUTS)}, got {self.input!r}")
-        if self.bevformer_stride < 1:
-            raise ValueError(f"encoder.bevformer_stride must be >= 1, got {self.bevformer_stride}")
         if self.feature_stride not in (8, 16):
             raise ValueError(f"encoder.feature_stride must be 8 or 16, got {self.feature_stride}")
         if len(self.backbone_channels) != len(self.backbone_blocks):
@@ -71,6 +73,8 @@ class PredictorConfig:
     share_flow_cnn: bool = False  # ablation: one flow CNN for every step
 
     def __post_init__(self) -> None:
+        check_numbers(self, "model.predictor.", positive=("layers", "heads", "points", "ffn_dim"),
+                      fractions=("dropout",))  # fmt: skip
         if self.kind not in PREDICTORS:
             raise ValueError(f"predictor.kind must be one of {', '.join(PREDICTORS)}, got {self.kind!r}")
 
@@ -93,6 +97,10 @@ class DecoderConfig:
     # query selection, fiptr.model.query_selection) instead of at learned reference points.
     query_selection: bool = False
 
+    def __post_init__(self) -> None:
+        check_numbers(self, "model.decoder.", positive=("queries", "layers", "heads", "points", "ffn_dim"),
+                      fractions=("dropout",))  # fmt: skip
+
 
 @dataclass(frozen=True)
 class MatcherConfig:
@@ -104,6 +112,7 @@ class MatcherConfig:
     cost_dice: float = 1.0
 
     def __post_init__(self) -> None:
+        check_numbers(self, "model.matcher.", non_negative=("cost_class", "cost_box", "cost_dice"))
         if self.mode not in MATCHING:
             raise ValueError(f"matcher.mode must be one of {', '.join(MATCHING)}, got {self.mode!r}")
 
@@ -127,6 +136,8 @@ class LossConfig:
     aux: bool = True  # detection losses on the earlier decoder layers
 
     def __post_init__(self) -> None:
+        check_numbers(self, "model.loss.", non_negative=("cls", "box", "mask", "dice", "flow", "depth", "bev_seg",
+                      "objectness"))  # fmt: skip
         if self.mask_loss not in MASK_LOSSES:
             raise ValueError(f"loss.mask_loss must be one of {', '.join(MASK_LOSSES)}, got {self.mask_loss!r}")
 
@@ -142,6 +153,13 @@ class DenseConfig:
     nms_kernel: int = 3  # cells, the max-pool window of the centre NMS
     max_centres: int = 100
     match_distance_cells: float = 3.0  # an instance keeps its id when its flow-warped centre lands this close
+
+    def __post_init__(self) -> None:
+        check_numbers(self, "model.dense.", positive=("centre_sigma_m", "seg_pos_weight",
+                      "nms_kernel", "max_centres", "match_distance_cells"),
+                      fractions=("seg_top_k_ratio", "centre_threshold"))  # fmt: skip
+        if self.seg_top_k_ratio == 0:
+            raise ValueError("model.dense.seg_top_k_ratio must be a finite number in (0, 1], got 0.0")
 
 
 @dataclass(frozen=True)
@@ -161,10 +179,9 @@ class ModelConfig:
     bev_stride: int = 1
 
     def __post_init__(self) -> None:
+        check_numbers(self, "model.", positive=("embed_dim", "bev_stride"), fractions=("mask_threshold",))
         if self.kind not in MODELS:
             raise ValueError(f"model.kind must be one of {', '.join(MODELS)}, got {self.kind!r}")
-        if self.bev_stride < 1:
-            raise ValueError(f"bev_stride must be >= 1, got {self.bev_stride}")
         for name, heads in (("predictor", self.predictor.heads), ("decoder", self.decoder.heads)):
             if self.embed_dim % heads:
                 raise ValueError(f"embed_dim {self.embed_dim} must be divisible by {name}.heads {heads}")
@@ -195,12 +212,11 @@ class TrainConfig:
     patience: int = 0
 
     def __post_init__(self) -> None:
+        check_numbers(self, "train.", positive=("steps", "batch_size", "lr", "grad_clip", "log_every", "val_every",
+                      "val_samples"), non_negative=("weight_decay", "warmup_steps", "workers", "seed", "patience"),
+                      fractions=("min_lr_ratio",))  # fmt: skip
         if self.amp not in AMPS:
             raise ValueError(f"train.amp must be 'none', 'bf16' or 'auto', got {self.amp!r}")
-        if self.steps < 1 or self.batch_size < 1:
-            raise ValueError("train.steps and train.batch_size must be >= 1")
-        if self.patience < 0:
-            raise ValueError(f"train.patience must be >= 0, got {self.patience}")
 
 
 @dataclass(frozen=True)

@@ -11,9 +11,9 @@ the run matches one process with batch N x batch_size. Rank 0 alone validates, l
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
-import os
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -35,7 +35,8 @@ from fiptr.precision import uses_bf16
 from simdata.config import CLASSES, DatasetConfig, differing_fields, from_dict, to_dict
 from simdata.dataset import SimBEVDataset, collate
 from simdata.geometry import BEVGrid
-from simdata.storage import write_text_atomic
+from simdata.lock import folder_lock
+from simdata.storage import DatasetError, atomic_file, write_text_atomic
 
 CHECKPOINT = "checkpoint.pt"
 ModuleT = TypeVar("ModuleT", bound=nn.Module)
@@ -186,12 +187,8 @@ def _to_float(v: Any) -> Any:
 def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
     """torch.save under a temporary name, then rename: a kill or full disk never leaves half a checkpoint
     under the real name, and the previous checkpoint stays until the new one is whole."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        torch.save(state, tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic_file(path) as tmp, open(tmp, "wb") as f:
+        torch.save(state, f)  # into a file object: a failed write is an OSError with its errno, not torch's own
 
 
 def load_checkpoint(path: Path, device: torch.device | str = "cpu") -> dict[str, Any]:
@@ -206,6 +203,16 @@ def load_checkpoint(path: Path, device: torch.device | str = "cpu") -> dict[str,
     missing = [k for k in ("model", "config", "data_config", "step") if not isinstance(state, dict) or k not in state]
     if missing:
         raise ValueError(f"{path}: not a fiptr checkpoint (no {missing[0]!r} entry)")
+    try:  # the configs parse whole (types, ranges, no unknown keys), so no later lookup meets a hole
+        from_dict(RunConfig, state["config"])
+        from_dict(DatasetConfig, state["data_config"])
+    except ValueError as e:
+        raise ValueError(f"{path}: a damaged checkpoint ({e})") from e
+    weights = state["model"]
+    if not isinstance(weights, dict) or not all(isinstance(v, torch.Tensor) for v in weights.values()):
+        raise ValueError(f"{path}: a damaged checkpoint (entry 'model' is not a mapping of tensors)")
+    if not isinstance(state["step"], int) or state["step"] < 0:
+        raise ValueError(f"{path}: a damaged checkpoint (entry 'step' is {state['step']!r})")
     revision = state.get("model_revision", 1)
     if revision != MODEL_REVISION:
         raise ValueError(f"{path}: written by fiptr's model revision {revision}, whose weights mean something "
@@ -213,9 +220,25 @@ def load_checkpoint(path: Path, device: torch.device | str = "cpu") -> dict[str,
     return state
 
 
+def checkpoint_run(state: dict[str, Any]) -> RunConfig:
+    """The run config of a checkpoint that load_checkpoint accepted."""
+    return from_dict(RunConfig, state["config"])
+
+
+def load_weights(model: nn.Module, state: dict[str, Any], path: Path | None = None) -> None:
+    """The checkpoint's weights into `model`; ValueError (not load_state_dict's RuntimeError) if they do not fit."""
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as e:
+        where = f"{path}: " if path else ""
+        lines = [line.strip() for line in str(e).splitlines() if line.strip()]
+        detail = lines[1] if len(lines) > 1 else lines[0]  # the first line only says "Error(s) in loading ..."
+        raise ValueError(f"{where}the checkpoint's weights do not fit its config ({detail})") from e
+
+
 def check_data_compatible(state: dict[str, Any], data_config: dict[str, Any], path: Path, data_dir: Path) -> None:
     """A checkpoint runs only on data of its grid, window and (camera track) cameras; name what differs."""
-    cameras = state["config"]["model"]["encoder"]["input"] == "cameras"
+    cameras = checkpoint_run(state).model.encoder.input == "cameras"
     fields = [("grid",), ("labels", "past_frames"), ("labels", "future_frames")] + ([("camera",)] if cameras else [])
     for keys in fields:
         theirs: Any = state["data_config"]
@@ -235,7 +258,12 @@ def train(run: RunConfig, data_dir: Path, out_dir: Path, *, device: str = "cpu",
     """
     ctx = distributed.init(device)
     try:
-        return _train(run, Path(data_dir), Path(out_dir), ctx, resume=resume, progress=progress and ctx.is_main)
+        with folder_lock(out_dir) if ctx.is_main else contextlib.nullcontext():  # one job per run folder
+            return _train(run, Path(data_dir), Path(out_dir), ctx, resume=resume, progress=progress and ctx.is_main)
+    except OSError as e:  # a write cut short (a full disk) often names no file: name the run's folder
+        if e.filename is None:
+            raise OSError(e.errno, e.strerror or str(e), str(out_dir)) from e
+        raise
     finally:
         distributed.shutdown(ctx)
 
@@ -248,6 +276,9 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
     cameras = run.model.encoder.input == "cameras"
     ds = SimBEVDataset(data_dir, "train", cameras=cameras, augment=cameras, seed=run.train.seed)
     val = SimBEVDataset(data_dir, "val", cameras=cameras, verify=ctx.is_main)
+    for split in (ds, val):
+        if len(split) == 0:
+            raise DatasetError(f"{data_dir}: its {split.split} split has no samples; training needs train and val")
     data_cfg: DatasetConfig = ds.config
     dev = ctx.device
     model = to_training_layout(build_model(run.model, data_cfg).to(dev), run)
@@ -262,15 +293,18 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
         state = load_checkpoint(ckpt_path, dev)
         check_resumable(state, run, ctx.world_size, ckpt_path)
         check_data_compatible(state, to_dict(data_cfg), ckpt_path, data_dir)
-        model.load_state_dict(state["model"])
+        missing = [k for k in ("optimizer", "scheduler", "rng") if k not in state]
+        if missing:
+            raise ValueError(f"{ckpt_path}: cannot resume (no {missing[0]!r} entry)")
+        load_weights(model, state, ckpt_path)
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         step = int(state["step"])
         best = state.get("best", best)
         stored_bf16 = state.get("bf16")  # absent before train.amp "auto": then the config's amp decides
         torch.set_rng_state(state["rng"]["torch"])
-        if ctx.is_main:
-            truncate_metrics(out_dir / METRICS, step)
+    if ctx.is_main:  # records past the checkpoint, or of a run that failed before its first one, go
+        truncate_metrics(out_dir / METRICS, step)
     trained: nn.Module = model
     if ctx.distributed:
         trained = DistributedDataParallel(distributed.sync_batchnorm(model, dev))
@@ -419,13 +453,10 @@ def _scores(result: dict[str, Any]) -> dict[str, Any]:
 
 
 def model_from_checkpoint(
-    state: dict[str, Any], device: torch.device | str = "cpu"
+    state: dict[str, Any], device: torch.device | str = "cpu", path: Path | None = None
 ) -> tuple[InstancePredictionModel, RunConfig]:
     """The model of a checkpoint (eval mode) and its run config; ValueError if the weights do not fit the config."""
-    run = from_dict(RunConfig, state["config"])
+    run = checkpoint_run(state)
     model = build_model(run.model, from_dict(DatasetConfig, state["data_config"]))
-    try:
-        model.load_state_dict(state["model"])
-    except RuntimeError as e:
-        raise ValueError(f"the checkpoint's weights do not fit its config ({str(e).splitlines()[0]})") from e
+    load_weights(model, state, path)
     return model.to(device).eval(), run

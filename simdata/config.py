@@ -6,12 +6,40 @@ Every number that shapes the dataset lives here, so the manifest can record the 
 from __future__ import annotations
 
 import dataclasses
+import math
 import typing
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 SCENARIOS = ("highway", "exit", "merge", "roundabout", "intersection", "racetrack")
 CLASSES = ("car", "truck", "bus")
+MAX_GRID_CELLS = 10_000  # per side; the paper's grid has 200 (a finer one would not fit any machine's memory)
+
+
+def check_numbers(cfg: Any, prefix: str, *, positive: Iterable[str] = (), non_negative: Iterable[str] = (),
+                  fractions: Iterable[str] = ()) -> None:  # fmt: skip
+    """Every number of the dataclass `cfg` (in tuples and mappings too) is finite, and each named field lies in its
+    range: `positive` > 0, `non_negative` >= 0, `fractions` in [0, 1]. The error names the key as `--set` takes
+    it (prefix + field), so a NaN, an infinity (`1e999`) or a zero where only positive makes sense never reaches
+    the work."""
+    rules = {**{n: "> 0" for n in positive}, **{n: ">= 0" for n in non_negative}, **{n: "in [0, 1]" for n in fractions}}
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if isinstance(value, dict):
+            items = [(f"{prefix}{f.name}.{k}", v) for k, v in value.items()]
+        elif isinstance(value, tuple):
+            items = [(f"{prefix}{f.name}", v) for v in value]
+        else:
+            items = [(f"{prefix}{f.name}", value)]
+        rule = rules.get(f.name, "")
+        for key, v in items:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                continue
+            finite = isinstance(v, int) or math.isfinite(v)
+            ok = finite and {"> 0": v > 0, ">= 0": v >= 0, "in [0, 1]": 0 <= v <= 1, "": True}[rule]
+            if not ok:
+                raise ValueError(f"{key} must be a finite number{' ' + rule if rule else ''}, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -25,12 +53,13 @@ class GridConfig:
     resolution_m: float = 0.5
 
     def __post_init__(self) -> None:
-        if self.resolution_m <= 0:
-            raise ValueError(f"grid.resolution_m must be > 0, got {self.resolution_m}")
+        check_numbers(self, "grid.", positive=("resolution_m",))
         for lo, hi, name in ((self.x_min_m, self.x_max_m, "x"), (self.y_min_m, self.y_max_m, "y")):
             cells = (hi - lo) / self.resolution_m
-            if hi <= lo or abs(cells - round(cells)) > 1e-6:
-                raise ValueError(f"grid.{name} range [{lo}, {hi}) must be a positive whole number of cells")
+            if hi <= lo or not cells <= MAX_GRID_CELLS or abs(cells - round(cells)) > 1e-6:
+                raise ValueError(f"grid.{name}_min_m and grid.{name}_max_m ([{lo}, {hi})) must span a positive whole "
+                                 f"number of cells, at most {MAX_GRID_CELLS:,} (grid.resolution_m is "
+                                 f"{self.resolution_m})")  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -45,6 +74,7 @@ class CameraConfig:
     principal_row_frac: float = 0.3  # cy = 0.3 H mimics nuScenes' crop of the sky
 
     def __post_init__(self) -> None:
+        check_numbers(self, "camera.", positive=("mount_height_m",), fractions=("principal_row_frac",))
         if self.height_px < 8 or self.width_px < 8:
             raise ValueError(f"camera image must be at least 8 x 8 px, got {self.height_px} x {self.width_px}")
         if not 10.0 <= self.hfov_deg <= 150.0 or not 10.0 <= self.back_hfov_deg <= 150.0:
@@ -74,6 +104,13 @@ class SimConfig:
     warmup_s: float = 2.0  # simulated before the first keyframe so traffic is in motion
 
     def __post_init__(self) -> None:
+        check_numbers(
+            self,
+            "sim.",
+            positive=("keyframe_s", "simulation_hz", "traffic_density"),
+            non_negative=("scenario_weights", "warmup_s"),
+            fractions=("truck_fraction", "bus_fraction"),
+        )
         unknown = sorted(set(self.scenario_weights) - set(SCENARIOS))
         if unknown:
             raise ValueError(f"sim.scenario_weights: unknown scenario {unknown[0]!r}; known: {', '.join(SCENARIOS)}")
@@ -84,8 +121,6 @@ class SimConfig:
         substeps = self.keyframe_s * self.simulation_hz
         if abs(substeps - round(substeps)) > 1e-9 or substeps < 1:
             raise ValueError("sim.keyframe_s * sim.simulation_hz must be a whole number of substeps")
-        if self.traffic_density <= 0:
-            raise ValueError(f"sim.traffic_density must be > 0, got {self.traffic_density}")
         if self.truck_fraction < 0 or self.bus_fraction < 0 or self.truck_fraction + self.bus_fraction > 1:
             raise ValueError("sim.truck_fraction and sim.bus_fraction must be >= 0 and sum to <= 1")
 
@@ -120,6 +155,7 @@ class DatasetConfig:
     labels: LabelConfig = field(default_factory=LabelConfig)
 
     def __post_init__(self) -> None:
+        check_numbers(self, "", non_negative=("seed",), fractions=("val_fraction", "test_fraction"))
         if self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
         if self.val_fraction < 0 or self.test_fraction < 0 or self.val_fraction + self.test_fraction >= 1:

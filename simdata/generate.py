@@ -18,10 +18,12 @@ from tqdm import tqdm
 
 from simdata.cameras import build_rig
 from simdata.config import SCENARIOS, CameraConfig, DatasetConfig, to_dict
+from simdata.lock import SETUP_LOCK, folder_lock
 from simdata.scene import EpisodeTrace
 from simdata.shards import (
     Shard,
     finished_record,
+    generation_lock,
     merge_shards,
     prepare_folder,
     remove_bookkeeping,
@@ -188,7 +190,14 @@ def generate_dataset(cfg: DatasetConfig, out: Path, *, workers: int = 1, preset:
     disk whose checksums match their records are kept and only the rest are made (simdata.shards).
     """
     out, shard = Path(out), shard or Shard()
-    resumed = prepare_folder(out, cfg, preset)
+    with generation_lock(out, shard):
+        return _generate(cfg, out, workers=workers, preset=preset, progress=progress, shard=shard)
+
+
+def _generate(cfg: DatasetConfig, out: Path, *, workers: int, preset: str | None, progress: bool,
+              shard: Shard) -> dict[str, Any]:  # fmt: skip
+    with folder_lock(out, name=SETUP_LOCK, wait=True):  # one job at a time decides whether the folder is new
+        resumed = prepare_folder(out, cfg, preset)
     specs = [s for s in plan_episodes(cfg) if shard.holds(s.index)]
     records: list[dict[str, Any]] = []
     todo = []
@@ -245,8 +254,9 @@ def merge_dataset(out: Path, sources: list[Path]) -> dict[str, Any]:
     out = Path(out)
     if (out / MANIFEST).exists():
         raise FileExistsError(f"--out {out}: holds a dataset (manifest.json) already")
-    cfg, preset, records = merge_shards(out, sources)
-    return finish_dataset(out, cfg, records, preset=preset)
+    with folder_lock(out):  # the shards' jobs must be done: a job still writing into `out` holds it shared
+        cfg, preset, records = merge_shards(out, sources)
+        return finish_dataset(out, cfg, records, preset=preset)
 
 
 def make_manifest(cfg: DatasetConfig, records: list[dict[str, Any]], *, preset: str | None) -> dict[str, Any]:

@@ -13,18 +13,21 @@ an episode's bytes depend only on (config, i), so the shards' union is the unsha
 from __future__ import annotations
 
 import json
-import os
 import shutil
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from simdata.config import DatasetConfig, differing_fields, from_dict, to_dict
+from simdata.lock import folder_lock, is_lock_file, shard_lock_name
 from simdata.storage import (
     FORMAT_NAME,
     FORMAT_VERSION,
     MANIFEST,
     DatasetError,
+    atomic_file,
     check_episode_records,
     resolve_inside,
     sha256_file,
@@ -61,6 +64,16 @@ class Shard:
         return f"{SHARD_DIR}/{self.index}-of-{self.count}.json"
 
 
+@contextmanager
+def generation_lock(out: Path, shard: Shard) -> Iterator[None]:
+    """The folder to ourselves, or (one shard of several) shared with the other shards and our shard to ourselves."""
+    with ExitStack() as stack:
+        stack.enter_context(folder_lock(out, shared=shard.count > 1))
+        if shard.count > 1:
+            stack.enter_context(folder_lock(out, name=shard_lock_name(shard.index, shard.count)))
+        yield
+
+
 def generation_header(cfg: DatasetConfig, preset: str | None) -> dict[str, Any]:
     return {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "preset": preset, "config": to_dict(cfg)}
 
@@ -92,7 +105,7 @@ def prepare_folder(out: Path, cfg: DatasetConfig, preset: str | None) -> bool:
                 "the same flags to resume, or use a new --out"
             )
         return True
-    if out.is_dir() and any(out.iterdir()):
+    if out.is_dir() and any(not is_lock_file(p.name) for p in out.iterdir()):
         raise FileExistsError(f"--out {out}: is not empty; choose a new folder or remove it first")
     (out / "episodes").mkdir(parents=True, exist_ok=True)
     write_json_atomic(path, header)  # the shards of a job array may race here: they write the same bytes
@@ -188,9 +201,8 @@ def merge_shards(out: Path, sources: list[Path]) -> tuple[DatasetConfig, str | N
         source = manifests[rec["index"] % count][0]
         dst = resolve_inside(out, rec["file"], source=source, entry=f"episode {rec['index']}'s file")
         if src.resolve() != dst.resolve():
-            tmp = dst.with_name(f".{dst.name}.tmp-{os.getpid()}")
-            shutil.copyfile(src, tmp)
-            os.replace(tmp, dst)
+            with atomic_file(dst) as tmp:
+                shutil.copyfile(src, tmp)
     return cfg, first.get("preset"), records
 
 

@@ -6,7 +6,6 @@ BEV panels are drawn forward-up, left-left (the array's rows run along y, column
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +14,7 @@ import numpy as np
 
 from simdata.cameras import CAMERA_NAMES
 from simdata.geometry import YAW, BEVGrid, box_corners
+from simdata.storage import write_bytes_atomic
 
 BACKGROUND = np.array([28, 28, 32], dtype=np.uint8)
 DRIVABLE = np.array([70, 70, 76], dtype=np.uint8)
@@ -150,9 +150,7 @@ def write_png(path: Path, rgb: np.ndarray) -> None:
     if not ok:
         raise OSError(f"{path}: PNG encoding failed")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(data.tobytes())
-    os.replace(tmp, path)
+    write_bytes_atomic(path, data.tobytes())
 
 
 def show_sample(root: Path, index: int, out: Path, split: str = "train") -> Path:

@@ -16,7 +16,8 @@ import hashlib
 import json
 import os
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager, suppress
 from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Any
 
@@ -37,15 +38,32 @@ def _atomic_target(path: Path) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")
 
 
+@contextmanager
+def atomic_file(path: Path) -> Iterator[Path]:
+    """A temporary name beside `path` for the block to write; renamed over `path` when the block ends, removed
+    when it fails, so `path` is always whole or absent. An OS error (a full disk, a read-only folder) names
+    `path`, not the temporary name, and writes that name no file at all."""
+    path = Path(path)
+    tmp = _atomic_target(path)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except OSError as e:
+        if e.filename is None or str(e.filename) == str(tmp):
+            raise OSError(e.errno, e.strerror or str(e), str(path)) from e
+        raise
+    finally:
+        with suppress(OSError):  # a read-only folder fails the unlink too, and then no temporary file exists
+            tmp.unlink(missing_ok=True)
+
+
 def write_npz_atomic(path: Path, arrays: dict[str, np.ndarray], compresslevel: int = 1) -> str:
     """Write arrays as a deflated .npz with deterministic bytes; return the file's SHA-256.
 
     zlib level 1: flat-shaded images compress 8x at 1.6 ms per 96 x 256 frame; level 6 saves 15 % of the
     bytes at 2.6 times the time, which would make compression a third of the generation cost.
     """
-    path = Path(path)
-    tmp = _atomic_target(path)
-    try:
+    with atomic_file(path) as tmp:
         with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=compresslevel) as zf:
             for name, arr in arrays.items():
                 info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_EPOCH)
@@ -58,10 +76,6 @@ def write_npz_atomic(path: Path, arrays: dict[str, np.ndarray], compresslevel: i
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
         digest = sha256_file(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return digest
 
 
@@ -86,17 +100,15 @@ def write_json_atomic(path: Path, obj: Any) -> None:
 
 def write_text_atomic(path: Path, text: str) -> None:
     """Write text under a temporary name in the same folder, fsync, then rename over `path`."""
-    path = Path(path)
-    tmp = _atomic_target(path)
-    try:
-        with open(tmp, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    write_bytes_atomic(path, text.encode())
+
+
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    """Write bytes under a temporary name in the same folder, fsync, then rename over `path`."""
+    with atomic_file(path) as tmp, open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def sha256_file(path: Path) -> str:

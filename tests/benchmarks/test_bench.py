@@ -177,7 +177,9 @@ def test_bench_flags_are_checked(tmp_path, capsys):
         with pytest.raises(SystemExit) as e:
             main(["bench", "--out", str(tmp_path / "b"), *argv])
         assert e.value.code == 2 and message in capsys.readouterr().err
-    assert main(["bench", "--out", str(tmp_path / "typo"), "--report"]) == 1
+    with pytest.raises(SystemExit) as e:
+        main(["bench", "--out", str(tmp_path / "typo"), "--report"])
+    assert e.value.code == 2
     assert "holds no suite runs" in capsys.readouterr().err and not (tmp_path / "typo").exists()
 
 

@@ -1,6 +1,7 @@
 """fiptr train: the loop lowers the loss, writes metrics.jsonl and plain-dict checkpoints, and resumes exactly."""
 
 import dataclasses
+import errno
 import json
 
 import pytest
@@ -168,13 +169,13 @@ def test_a_checkpoint_write_that_fails_half_way_keeps_the_old_one(tmp_path, monk
 
     def half_then_fail(obj, f):
         real_save(obj, f)
-        with open(f, "r+b") as fh:
-            fh.truncate(10)
-        raise OSError("No space left on device")
+        f.truncate(10)
+        raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(torch, "save", half_then_fail)
-    with pytest.raises(OSError, match="No space"):
+    with pytest.raises(OSError, match="No space") as e:
         train_module.save_checkpoint(path, {"step": 2})
+    assert e.value.filename == str(path)  # the checkpoint's name, not the temporary one
     assert torch.load(path, weights_only=True) == {"step": 1}
     assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]  # no temporary left behind
 

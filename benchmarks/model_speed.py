@@ -30,9 +30,9 @@ import torch.nn.functional as F
 from torch.utils.flop_counter import FlopCounterMode
 
 from fiptr.config import PRESETS, RunConfig
-from fiptr.model.fiptr import build_model
+from fiptr.models import build_criterion, build_model
 from fiptr.precision import uses_bf16
-from fiptr.train import build_optimizer, build_training_criterion, compute_losses, to_device, to_training_layout
+from fiptr.train import build_optimizer, compute_losses, to_device, to_training_layout
 from simdata.config import apply_overrides
 from simdata.dataset import SimBEVDataset, collate
 
@@ -103,7 +103,7 @@ def training_setup(run: RunConfig, data: Path, batch_size: int, dev: torch.devic
     torch.manual_seed(0)
     ds = SimBEVDataset(data, "train", cameras=run.model.encoder.input == "cameras", verify=False)
     model = to_training_layout(build_model(run.model, ds.config).to(dev), run)
-    criterion = build_training_criterion(run, ds.grid).to(dev)
+    criterion = build_criterion(run.model, ds.grid).to(dev)
     optimizer = build_optimizer(model, run)
     batch = to_device(collate([ds[i * 7 % len(ds)] for i in range(batch_size)]), dev)
     return ds, model, criterion, optimizer, batch, uses_bf16(run.train.amp, dev)
@@ -115,7 +115,7 @@ def measure(run: RunConfig, data: Path, batch_size: int, steps: int, device: str
     ds, model, criterion, optimizer, batch, amp = training_setup(run, data, batch_size, dev)
 
     def train_step() -> None:  # fiptr.train's step
-        total, _ = compute_losses(model, criterion, batch, run, amp)
+        total, _ = compute_losses(model, criterion, batch, amp)
         optimizer.zero_grad(set_to_none=True)
         total.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), run.train.grad_clip)

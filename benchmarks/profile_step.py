@@ -56,7 +56,7 @@ def profile_step(args: argparse.Namespace) -> str:
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
             outputs = model(batch)
         with record_function("step::loss"):
-            total, _ = losses_of_outputs(outputs, criterion, batch, run)
+            total, _ = losses_of_outputs(outputs, criterion, batch)
         with record_function("step::backward"):
             optimizer.zero_grad(set_to_none=True)
             total.backward()

@@ -13,7 +13,7 @@ from fiptr.metrics import InstanceMetrics
 from simdata.geometry import BEVGrid
 
 if TYPE_CHECKING:
-    from fiptr.model.fiptr import InstancePredictionModel
+    from fiptr.model.family import InstancePredictionModel
 
 RANGES_M = {"near": 30.0, "far": 100.0}
 

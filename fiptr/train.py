@@ -29,12 +29,11 @@ from fiptr import distributed
 from fiptr.config import RunConfig
 from fiptr.evaluate import evaluate_model
 from fiptr.model import MODEL_REVISION
-from fiptr.model.fiptr import InstancePredictionModel, build_model, build_targets
-from fiptr.model.losses import bev_segmentation_loss, build_criterion, weighted_sum
+from fiptr.model.family import Criterion, InstancePredictionModel, ModelFamily
+from fiptr.models import family_of
 from fiptr.precision import uses_bf16
-from simdata.config import CLASSES, DatasetConfig, differing_fields, from_dict, to_dict
+from simdata.config import DatasetConfig, differing_fields, from_dict, to_dict
 from simdata.dataset import SimBEVDataset, collate
-from simdata.geometry import BEVGrid
 from simdata.lock import folder_lock
 from simdata.storage import DatasetError, atomic_file, write_text_atomic
 
@@ -112,24 +111,10 @@ def to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
     return {k: [x.to(device) for x in v] if isinstance(v, list) else v.to(device) for k, v in batch.items()}
 
 
-def build_training_criterion(run: RunConfig, grid: BEVGrid) -> nn.Module:
-    """FipTR's SetCriterion, or the dense baseline's DenseCriterion (its sigma in cells of the grid's)."""
-    m = run.model
-    if m.kind == "dense":
-        from fiptr.baselines.dense import DenseCriterion
-
-        d = m.dense
-        return DenseCriterion(sigma_cells=d.centre_sigma_m / grid.resolution_m, seg_pos_weight=d.seg_pos_weight,
-                              top_k_ratio=d.seg_top_k_ratio)  # fmt: skip
-    return build_criterion(m.matcher, m.loss, num_classes=len(CLASSES),
-                           bev_range=(grid.x_min_m, grid.x_max_m, grid.y_min_m, grid.y_max_m))  # fmt: skip
-
-
 def compute_losses(
     model: nn.Module,
-    criterion: nn.Module,
+    criterion: Criterion,
     batch: dict[str, Any],
-    run: RunConfig,
     amp: bool,
     ctx: distributed.Context | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -137,43 +122,16 @@ def compute_losses(
     device = next(model.parameters()).device
     with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
         outputs = model(batch)
-    return losses_of_outputs(outputs, criterion, batch, run, ctx)
+    return losses_of_outputs(outputs, criterion, batch, ctx)
 
 
 def losses_of_outputs(
-    outputs: dict[str, Any],
-    criterion: nn.Module,
-    batch: dict[str, Any],
-    run: RunConfig,
-    ctx: distributed.Context | None = None,
+    outputs: dict[str, Any], criterion: Criterion, batch: dict[str, Any], ctx: distributed.Context | None = None
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """The total and the unweighted terms of a forward's outputs (training, and validation loss)."""
     count_mean = ctx.count_mean if ctx is not None and ctx.distributed else None
     outputs = {k: _to_float(v) for k, v in outputs.items()}  # losses in fp32 whatever the autocast did
-    extra: dict[str, torch.Tensor] = {}
-    if run.model.encoder.depth_supervision and "depth_logits" in outputs:
-        from fiptr.model.encoder import depth_loss
-
-        enc = run.model.encoder
-        extra["loss_depth"] = depth_loss(outputs["depth_logits"], batch["depth"], depth_min_m=enc.depth_min_m,
-                                         depth_max_m=enc.depth_max_m, count_mean=count_mean)  # fmt: skip
-    if "bev_seg_logits" in outputs:
-        extra["loss_bev_seg"] = bev_segmentation_loss(outputs["bev_seg_logits"], batch["instance"][:, 0] > 0,
-                                                      count_mean)  # fmt: skip
-    if run.model.kind == "dense":  # FIERY's learned weights for its own terms, the LossConfig's for the rest
-        from fiptr.baselines.dense import DenseCriterion
-
-        terms = criterion(outputs, batch, count_mean)
-        total = DenseCriterion.total(terms, outputs["log_vars"])
-        if extra:
-            total = total + weighted_sum(extra, run.model.loss)
-        return total, {**terms, **extra}
-    targets = build_targets(batch)
-    terms = criterion(
-        outputs, targets, flow=batch["flow"][:, 1:], flow_mask=batch["flow_mask"][:, 1:], count_mean=count_mean
-    )
-    terms.update(extra)
-    return weighted_sum(terms, run.model.loss), terms
+    return criterion(outputs, batch, count_mean)
 
 
 def _to_float(v: Any) -> Any:
@@ -251,15 +209,18 @@ def check_data_compatible(state: dict[str, Any], data_config: dict[str, Any], pa
 
 
 def train(run: RunConfig, data_dir: Path, out_dir: Path, *, device: str = "cpu", resume: bool = False,
-          progress: bool = True) -> dict[str, Any]:  # fmt: skip
-    """Train FipTR on `data_dir`'s train split into `out_dir`; return the last validation metrics.
+          progress: bool = True, family: ModelFamily | None = None) -> dict[str, Any]:  # fmt: skip
+    """Train the model of `family` (default: the one run.model.kind names) on `data_dir`'s train split into
+    `out_dir`; return the last validation metrics.
 
     Launched by torchrun, every rank calls this; see the module docstring.
     """
+    family = family or family_of(run.model.kind)
     ctx = distributed.init(device)
     try:
         with folder_lock(out_dir) if ctx.is_main else contextlib.nullcontext():  # one job per run folder
-            return _train(run, Path(data_dir), Path(out_dir), ctx, resume=resume, progress=progress and ctx.is_main)
+            return _train(run, Path(data_dir), Path(out_dir), ctx, family, resume=resume,
+                          progress=progress and ctx.is_main)  # fmt: skip
     except OSError as e:  # a write cut short (a full disk) often names no file: name the run's folder
         if e.filename is None:
             raise OSError(e.errno, e.strerror or str(e), str(out_dir)) from e
@@ -268,8 +229,8 @@ def train(run: RunConfig, data_dir: Path, out_dir: Path, *, device: str = "cpu",
         distributed.shutdown(ctx)
 
 
-def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Context, *, resume: bool,
-           progress: bool) -> dict[str, Any]:  # fmt: skip
+def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Context, family: ModelFamily, *,
+           resume: bool, progress: bool) -> dict[str, Any]:  # fmt: skip
     if ctx.is_main:
         out_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(run.train.seed)  # the only global generator in use: data draws have their own seeds
@@ -281,8 +242,8 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
             raise DatasetError(f"{data_dir}: its {split.split} split has no samples; training needs train and val")
     data_cfg: DatasetConfig = ds.config
     dev = ctx.device
-    model = to_training_layout(build_model(run.model, data_cfg).to(dev), run)
-    criterion = build_training_criterion(run, ds.grid).to(dev)
+    model = to_training_layout(family.build_model(run.model, data_cfg).to(dev), run)
+    criterion = family.build_criterion(run.model, ds.grid).to(dev)
     optimizer = build_optimizer(model, run)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, run))
     step = 0
@@ -325,7 +286,7 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
     batches = iter(loader)
     while step < run.train.steps:
         batch = to_device(next(batches), dev)
-        total, terms = compute_losses(trained, criterion, batch, run, amp, ctx)
+        total, terms = compute_losses(trained, criterion, batch, amp, ctx)
         # every rank takes the same decision: a NaN on one rank would otherwise hang the others in all_reduce
         if not torch.isfinite(ctx.mean(total)):
             raise FloatingPointError(
@@ -375,13 +336,13 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
 def validate_and_save(model: InstancePredictionModel, val: SimBEVDataset, run: RunConfig, step: int,
                       optimizer: torch.optim.Optimizer, scheduler: torch.optim.lr_scheduler.LRScheduler,
                       data_cfg: DatasetConfig, ctx: distributed.Context, ckpt_path: Path, log: Any,
-                      amp: bool, criterion: nn.Module, best: dict[str, Any]) -> dict[str, Any]:  # fmt: skip
+                      amp: bool, criterion: Criterion, best: dict[str, Any]) -> dict[str, Any]:  # fmt: skip
     """Validation IoU/VPQ and losses (all of val at the last step) into metrics.jsonl, `best` updated, then the
     checkpoint (rank 0)."""
     limit = None if step == run.train.steps else run.train.val_samples
 
     def val_losses(outputs: dict[str, Any], batch: dict[str, Any]) -> dict[str, torch.Tensor]:
-        total, terms = losses_of_outputs(outputs, criterion, batch, run)
+        total, terms = losses_of_outputs(outputs, criterion, batch)
         return {"loss": total, **terms}
 
     result = evaluate_model(model, val, device=ctx.device, threshold=run.model.mask_threshold, limit=limit, amp=amp,
@@ -453,10 +414,12 @@ def _scores(result: dict[str, Any]) -> dict[str, Any]:
 
 
 def model_from_checkpoint(
-    state: dict[str, Any], device: torch.device | str = "cpu", path: Path | None = None
-) -> tuple[InstancePredictionModel, RunConfig]:
+    state: dict[str, Any], device: torch.device | str = "cpu", path: Path | None = None,
+    family: ModelFamily | None = None,
+) -> tuple[InstancePredictionModel, RunConfig]:  # fmt: skip
     """The model of a checkpoint (eval mode) and its run config; ValueError if the weights do not fit the config."""
     run = checkpoint_run(state)
-    model = build_model(run.model, from_dict(DatasetConfig, state["data_config"]))
+    family = family or family_of(run.model.kind)
+    model = family.build_model(run.model, from_dict(DatasetConfig, state["data_config"]))
     load_weights(model, state, path)
     return model.to(device).eval(), run

@@ -85,3 +85,9 @@ def write_dataset(root: Path, shards: list[dict[str, np.ndarray]], splits: list[
     manifest = make_manifest(cfg, records, preset=None)
     assert manifest["config"] == to_dict(cfg)
     write_json_atomic(root / MANIFEST, manifest)
+
+
+def straight_dataset(root: Path, splits: list[str], cfg: DatasetConfig) -> Path:
+    """A dataset of one straight 8-frame episode per entry of `splits` (no simulator): for run-layer tests."""
+    write_dataset(root, [make_shard(*straight_episode(F=8)) for _ in splits], splits, cfg)
+    return root

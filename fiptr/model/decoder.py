@@ -98,16 +98,6 @@ class ContextCNN(nn.Module):
         return out
 
 
-def upsample_masks(logits: torch.Tensor, stride: int) -> torch.Tensor:
-    """Mask logits [..., T, h, w] of the predictor's grid -> [..., T, h * stride, w * stride] of the label grid,
-    bilinearly; each mask on its own, so upsampling some queries' masks equals picking them from all upsampled."""
-    if stride == 1:
-        return logits
-    *lead, h, w = logits.shape
-    up = F.interpolate(logits.reshape(-1, 1, h, w), scale_factor=stride, mode="bilinear", align_corners=False)
-    return up.view(*lead, h * stride, w * stride)
-
-
 class MaskHead(nn.Module):
     """One frame's masks: logits[b, q, h, w] = MLP(query)[b, q] . ContextCNN(F_t)[b, :, h, w]."""
 

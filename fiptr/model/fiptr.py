@@ -1,40 +1,27 @@
-"""FipTR composed: temporal BEV encoder -> flow-aware BEV predictor -> instance masks decoder; and the
-training targets built from a dataset batch."""
+"""FipTR composed: temporal BEV encoder -> flow-aware BEV predictor -> instance masks decoder; its criterion
+(the set losses on targets built from a dataset batch, plus the encoder's auxiliary terms); and FIPTR, the model
+family the run layer trains (fiptr.model.family)."""
 
 from __future__ import annotations
 
 from typing import Any
 
 import torch
-import torch.nn.functional as F
-from torch import nn
+from torch import Tensor, nn
 
 from fiptr.config import ModelConfig
+from fiptr.model.auxiliary import encoder_terms
 from fiptr.model.box_coder import encode_boxes
 from fiptr.model.conv_predictors import CNNFuturePredictor, RNNFuturePredictor
-from fiptr.model.decoder import InstanceMasksDecoder, upsample_masks
+from fiptr.model.decoder import InstanceMasksDecoder
 from fiptr.model.encoder import build_encoder
+from fiptr.model.family import Criterion, InstancePredictionModel, ModelFamily
 from fiptr.model.inference import predict_instances, score_weighted_masks
+from fiptr.model.losses import CountMean, build_criterion, weighted_sum
 from fiptr.model.predictor import FlowAwareBEVPredictor
+from fiptr.model.stride import to_label_grid, to_predictor_grid
 from simdata.config import CLASSES, DatasetConfig
 from simdata.geometry import BEVGrid
-
-
-class InstancePredictionModel(nn.Module):
-    """What build_model returns (FipTR or the dense baseline): forward(batch) -> outputs, and instances(outputs,
-    threshold) -> instance ids [B, T, H, W] int64, consistent over time."""
-
-    encoder: nn.Module
-    predictor: nn.Module
-    bev_stride: int
-    thresholded = True  # whether `instances` reads its threshold (the dense post-processing has its own)
-
-    def instances(self, out: dict[str, Any], threshold: float = 0.3) -> torch.Tensor:
-        raise NotImplementedError
-
-    def foreground_probability(self, out: dict[str, Any]) -> torch.Tensor:
-        """[B, T, H, W] the probability a cell holds a vehicle, before any threshold (for fiptr diagnose)."""
-        raise NotImplementedError
 
 
 class FipTR(InstancePredictionModel):
@@ -62,22 +49,20 @@ class FipTR(InstancePredictionModel):
     def forward(self, batch: dict[str, Any]) -> dict[str, Any]:
         encoded = self.encoder(batch)
         bev, s = encoded["bev"], self.bev_stride  # (B, C, H, W) on the label grid
-        predicted = self.predictor(F.avg_pool2d(bev, s) if s > 1 else bev)  # (B, T, C, H/s, W/s), flow
+        predicted = self.predictor(to_predictor_grid(bev, s))  # (B, T, C, H/s, W/s), flow
         out = self.decoder(predicted["features"])
         out["pred_flow"] = predicted["flow"]
         if s > 1:  # back to the label grid: mask logits bilinearly, the flow also from coarse cells to label cells
-            B, _, T, h, w = out["pred_masks"].shape
             if self.training:
                 # The loss reads only the matched queries' masks and upsamples just those (SetCriterion.loss_masks);
                 # the matcher reads every query's, without gradient. Upsampling all of them with gradient cost
                 # ~15 % of a CPU training step, mostly in the backward of masks nobody is trained on.
                 out["pred_masks_coarse"], out["mask_stride"] = out["pred_masks"], s
                 with torch.no_grad():
-                    out["pred_masks"] = upsample_masks(out["pred_masks"], s)
+                    out["pred_masks"] = to_label_grid(out["pred_masks"], s)
             else:
-                out["pred_masks"] = upsample_masks(out["pred_masks"], s)
-            flow = F.interpolate(out["pred_flow"].flatten(1, 2), scale_factor=s, mode="bilinear", align_corners=False)
-            out["pred_flow"] = s * flow.view(B, -1, 2, h * s, w * s)
+                out["pred_masks"] = to_label_grid(out["pred_masks"], s)
+            out["pred_flow"] = to_label_grid(out["pred_flow"], s, scale=s)
         if "depth_logits" in encoded:
             out["depth_logits"] = encoded["depth_logits"]
         if self.bev_seg_head is not None:
@@ -106,21 +91,22 @@ def build_predictor(cfg: ModelConfig, bev_hw: tuple[int, int], future_frames: in
     )  # fmt: skip
 
 
-def build_model(cfg: ModelConfig, data: DatasetConfig) -> InstancePredictionModel:
-    """FipTR, or with cfg.kind "dense" the dense baseline; both have forward(batch) and instances(outputs)."""
+def build_encoder_and_predictor(cfg: ModelConfig, data: DatasetConfig) -> tuple[nn.Module, nn.Module]:
+    """The temporal BEV encoder and the future predictor on the grid pooled by cfg.bev_stride, which every family
+    built on FipTR's front end shares."""
     grid = BEVGrid.from_config(data.grid)
-    T_in, T_out = data.labels.past_frames, data.labels.future_frames
-    image_hw = (data.camera.height_px, data.camera.width_px)
-    d, s = cfg.decoder, cfg.bev_stride
+    s = cfg.bev_stride
     if grid.H % s or grid.W % s:
         raise ValueError(f"bev_stride {s} must divide the {grid.H} x {grid.W} grid")
-    encoder = build_encoder(cfg, grid, image_hw, T_in)
-    predictor = build_predictor(cfg, (grid.H // s, grid.W // s), T_out)
-    if cfg.kind == "dense":
-        from fiptr.baselines.dense import DenseBaseline
+    encoder = build_encoder(cfg, grid, (data.camera.height_px, data.camera.width_px), data.labels.past_frames)
+    return encoder, build_predictor(cfg, (grid.H // s, grid.W // s), data.labels.future_frames)
 
-        return DenseBaseline(encoder=encoder, predictor=predictor, embed_dim=cfg.embed_dim, bev_stride=s,
-                             dense=cfg.dense)  # fmt: skip
+
+def build_model(cfg: ModelConfig, data: DatasetConfig) -> FipTR:
+    """FipTR for the data's grid, window and cameras."""
+    grid = BEVGrid.from_config(data.grid)
+    T_out, d, s = data.labels.future_frames, cfg.decoder, cfg.bev_stride
+    encoder, predictor = build_encoder_and_predictor(cfg, data)
     return FipTR(
         encoder=encoder,
         predictor=predictor,
@@ -144,3 +130,24 @@ def build_targets(batch: dict[str, Any]) -> list[dict[str, torch.Tensor]]:
         masks = instance.unsqueeze(0) == ids.to(instance.device).view(-1, 1, 1, 1)  # (G, T, H, W)
         targets.append({"labels": batch["labels"][b], "boxes": encode_boxes(batch["boxes"][b].float()), "masks": masks})
     return targets
+
+
+class FipTRCriterion(Criterion):
+    """SetCriterion on the batch's targets (future instance matching; class, box, mask, dice, flow and aux terms)
+    plus the encoder's auxiliary terms; the total weighs every term by its LossConfig weight."""
+
+    def __init__(self, cfg: ModelConfig, grid: BEVGrid) -> None:
+        super().__init__()
+        self.cfg = cfg
+        bev_range = (grid.x_min_m, grid.x_max_m, grid.y_min_m, grid.y_max_m)
+        self.set_criterion = build_criterion(cfg.matcher, cfg.loss, num_classes=len(CLASSES), bev_range=bev_range)
+
+    def forward(self, outputs: dict[str, Any], batch: dict[str, Any],
+                count_mean: CountMean | None = None) -> tuple[Tensor, dict[str, Tensor]]:  # fmt: skip
+        terms = self.set_criterion(outputs, build_targets(batch), flow=batch["flow"][:, 1:],
+                                   flow_mask=batch["flow_mask"][:, 1:], count_mean=count_mean)  # fmt: skip
+        terms.update(encoder_terms(outputs, batch, self.cfg, count_mean))
+        return weighted_sum(terms, self.cfg.loss), terms
+
+
+FIPTR = ModelFamily("fiptr", build_model=build_model, build_criterion=FipTRCriterion)

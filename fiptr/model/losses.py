@@ -22,15 +22,16 @@ from torch import Tensor, nn
 
 from fiptr.config import MASK_LOSSES, LossConfig, MatcherConfig
 from fiptr.model.box_coder import CODE_WEIGHTS, BEVRange
-from fiptr.model.decoder import upsample_masks
 from fiptr.model.matcher import FutureInstanceMatcher, Indices, build_matcher
 from fiptr.model.query_selection import objectness_loss, objectness_targets
+from fiptr.model.stride import to_label_grid
 
 Matcher = Callable[[dict[str, Tensor], list[dict[str, Tensor]]], Indices]
 CountMean = Callable[[Tensor], Tensor]  # a per-rank count -> its mean over ranks
 
 
-def _identity(count: Tensor) -> Tensor:
+def identity_count(count: Tensor) -> Tensor:
+    """The count_mean of one process: a count is its own mean."""
     return count
 
 
@@ -142,10 +143,10 @@ class SetCriterion(nn.Module):
     ) -> dict[str, Tensor]:
         """Per-cell focal/BCE (mean over the H x W cells of a frame) and dice of matched queries' (B, Q, T, H, W)
         mask logits, both summed over frames and matched queries, / num. With stride > 1 `masks` are on a grid
-        `stride` times coarser than the targets' and the matched ones are upsampled first (decoder.upsample_masks)."""
+        `stride` times coarser than the targets' and the matched ones are upsampled first (stride.to_label_grid)."""
         batch, src, _ = _batch_indices(indices, masks.device)
         # (M, T, H, W); only matched queries: unmatched ones get no mask loss
-        pred = upsample_masks(masks[batch, src].float(), stride)
+        pred = to_label_grid(masks[batch, src].float(), stride)
         target = self._gather(targets, "masks", indices).to(pred)  # (M, T, H, W)
         if pred.numel() == 0:
             zero = masks.sum() * 0.0  # keeps the graph, so every parameter still gets a (zero) gradient
@@ -160,28 +161,8 @@ class SetCriterion(nn.Module):
 
     @staticmethod
     def loss_flow(pred_flow: Tensor, flow: Tensor, flow_mask: Tensor, count_mean: CountMean | None = None) -> Tensor:
-        """Smooth L1 (beta 1) on the backward flow, foreground and background averaged apart, summed over steps.
-
-        Args:
-            pred_flow: (B, T_out, 2, H, W) predicted backward flow in cells.
-            flow: (B, T_out, 2, H, W) target flow; only read on foreground cells (background target is 0).
-            flow_mask: (B, T_out, H, W) bool, True on foreground (instance) cells.
-            count_mean: maps the local cell counts to their mean over ranks (identity when None).
-        Returns:
-            scalar sum over steps of (fg mean + bg mean); a step with no fg (or no bg) adds 0 for that part.
-        """
-        fg = flow_mask.bool()[:, :, None].expand_as(pred_flow)  # (B, T_out, 2, H, W): both channels count
-        pred = pred_flow.float()
-        target = torch.where(fg, flow.to(pred), torch.zeros_like(pred))  # bg is supervised to 0, whatever it holds
-        per_elem = F.smooth_l1_loss(pred, target, reduction="none", beta=1.0)  # (B, T_out, 2, H, W)
-        dims = (0, 2, 3, 4)  # pool each step over the batch, channels and cells
-        fgf = fg.float()
-        counts = torch.stack([fgf.sum(dims), (1 - fgf).sum(dims)])  # (2, T_out)
-        counts = (count_mean or _identity)(counts).clamp_min(1.0)
-        # sum / count.clamp(1) is 0 for an empty part and keeps the graph, with no data-dependent branch
-        fg_mean = (per_elem * fgf).sum(dims) / counts[0]  # (T_out,)
-        bg_mean = (per_elem * (1 - fgf)).sum(dims) / counts[1]  # (T_out,)
-        return (fg_mean + bg_mean).sum()
+        """fiptr.model.losses.flow_loss (a function: the dense baseline trains the same flow term)."""
+        return flow_loss(pred_flow, flow, flow_mask, count_mean)
 
     # -- the whole criterion ---------------------------------------------------------------------------------
 
@@ -206,7 +187,7 @@ class SetCriterion(nn.Module):
         indices = self.matcher(outputs, targets)
         self.last_indices = indices
         local = torch.tensor(float(sum(len(src) for src, _ in indices)))
-        num = max(float((count_mean or _identity)(local)), 1.0)
+        num = max(float((count_mean or identity_count)(local)), 1.0)
 
         losses = {
             "loss_cls": self.loss_cls(outputs["pred_logits"], targets, indices, num),
@@ -255,6 +236,31 @@ _WEIGHT_FIELDS = {
 }
 
 
+def flow_loss(pred_flow: Tensor, flow: Tensor, flow_mask: Tensor, count_mean: CountMean | None = None) -> Tensor:
+    """Smooth L1 (beta 1) on the backward flow, foreground and background averaged apart, summed over steps.
+
+    Args:
+        pred_flow: (B, T_out, 2, H, W) predicted backward flow in cells.
+        flow: (B, T_out, 2, H, W) target flow; only read on foreground cells (background target is 0).
+        flow_mask: (B, T_out, H, W) bool, True on foreground (instance) cells.
+        count_mean: maps the local cell counts to their mean over ranks (identity when None).
+    Returns:
+        scalar sum over steps of (fg mean + bg mean); a step with no fg (or no bg) adds 0 for that part.
+    """
+    fg = flow_mask.bool()[:, :, None].expand_as(pred_flow)  # (B, T_out, 2, H, W): both channels count
+    pred = pred_flow.float()
+    target = torch.where(fg, flow.to(pred), torch.zeros_like(pred))  # bg is supervised to 0, whatever it holds
+    per_elem = F.smooth_l1_loss(pred, target, reduction="none", beta=1.0)  # (B, T_out, 2, H, W)
+    dims = (0, 2, 3, 4)  # pool each step over the batch, channels and cells
+    fgf = fg.float()
+    counts = torch.stack([fgf.sum(dims), (1 - fgf).sum(dims)])  # (2, T_out)
+    counts = (count_mean or identity_count)(counts).clamp_min(1.0)
+    # sum / count.clamp(1) is 0 for an empty part and keeps the graph, with no data-dependent branch
+    fg_mean = (per_elem * fgf).sum(dims) / counts[0]  # (T_out,)
+    bg_mean = (per_elem * (1 - fgf)).sum(dims) / counts[1]  # (T_out,)
+    return (fg_mean + bg_mean).sum()
+
+
 def weighted_sum(losses: dict[str, Tensor], cfg: LossConfig) -> Tensor:
     """The total training loss: each term times its `LossConfig` weight, the only place weights are applied.
 
@@ -284,7 +290,7 @@ def bev_segmentation_loss(logits: Tensor, occupied: Tensor, count_mean: CountMea
         count_mean: under torch.distributed, maps the local cell and sample counts to their means over ranks.
     """
     g = occupied.to(logits.dtype)
-    reduce = count_mean or _identity
+    reduce = count_mean or identity_count
     cells, samples = reduce(torch.tensor([float(g.numel()), float(len(g))], device=logits.device))
     bce = F.binary_cross_entropy_with_logits(logits, g, reduction="sum") / cells
     dice = paired_dice_loss(logits[:, None], occupied[:, None])  # (B, 1)

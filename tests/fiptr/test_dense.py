@@ -11,8 +11,8 @@ import torch
 from fiptr.baselines.dense import associate_ids, dense_targets, find_centres, group_cells, predict_dense_instances
 from fiptr.config import PRESETS, DenseConfig
 from fiptr.model.conv_predictors import CNNFuturePredictor, RNNFuturePredictor
-from fiptr.model.fiptr import build_model
-from fiptr.train import build_training_criterion, compute_losses
+from fiptr.models import build_criterion, build_model
+from fiptr.train import compute_losses
 from simdata.config import PRESETS as DATA_PRESETS
 from simdata.dataset import SimBEVDataset, collate
 
@@ -110,12 +110,12 @@ def test_dense_model_outputs_and_gradients_everywhere(dataset, predictor):
     torch.manual_seed(0)
     run = dense_run(predictor)
     model = build_model(run.model, dataset.config)
-    criterion = build_training_criterion(run, dataset.grid)
+    criterion = build_criterion(run.model, dataset.grid)
     batch = collate([dataset[i] for i in range(2)])
     out = model(batch)  # on the label grid, though the predictor and heads run at bev_stride 2
     assert out["seg_logits"].shape == (2, 5, 80, 80) and out["offset"].shape == (2, 5, 2, 80, 80)
     assert out["pred_flow"].shape == (2, 4, 2, 80, 80) and model.instances(out).shape == (2, 5, 80, 80)
-    total, _ = compute_losses(model, criterion, batch, run, amp=False)
+    total, _ = compute_losses(model, criterion, batch, amp=False)
     total.backward()
     assert not [n for n, p in model.named_parameters() if p.grad is None]
 
@@ -124,12 +124,12 @@ def test_dense_model_overfits_one_batch(dataset):
     torch.manual_seed(0)
     run = dense_run("cnn")
     model = build_model(run.model, dataset.config)
-    criterion = build_training_criterion(run, dataset.grid)
+    criterion = build_criterion(run.model, dataset.grid)
     batch = collate([dataset[0]])
-    _, first = compute_losses(model, criterion, batch, run, amp=False)
+    _, first = compute_losses(model, criterion, batch, amp=False)
     optimizer = torch.optim.Adam(model.parameters(), lr=2e-3)
     for _ in range(30):
-        total, terms = compute_losses(model, criterion, batch, run, amp=False)
+        total, terms = compute_losses(model, criterion, batch, amp=False)
         optimizer.zero_grad()
         total.backward()
         optimizer.step()

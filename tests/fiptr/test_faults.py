@@ -18,7 +18,7 @@ from fiptr.errors import one_line
 from simdata.config import PRESETS
 from simdata.lock import folder_lock, shard_lock_name
 from simdata.storage import DatasetError
-from tests.helpers import make_shard, straight_episode, write_dataset
+from tests.helpers import make_shard, straight_dataset, straight_episode, write_dataset
 
 GEN = ["--preset", "tiny", "--episodes", "2", "--set", "sim.frames_per_episode=8", "--quiet"]
 TRAIN = ["--preset", "tiny", "--input", "oracle-bev", "--steps", "2", "--quiet"]
@@ -59,10 +59,7 @@ def canaries(tmp_path):
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
-    root = tmp_path_factory.mktemp("faults") / "ds"
-    write_dataset(root, [make_shard(*straight_episode(F=8)) for _ in range(3)], ["train", "val", "test"],
-                  PRESETS["tiny"])  # fmt: skip
-    return root
+    return straight_dataset(tmp_path_factory.mktemp("faults") / "ds", ["train", "val", "test"], PRESETS["tiny"])
 
 
 def failing_replace(match):

@@ -263,7 +263,7 @@ def test_flow_target_needs_its_mask_and_labels_must_fit(batch):
 def test_coarse_masks_upsampled_after_matching_give_the_losses_and_gradients_of_upsampling_all():
     """FipTR in training with bev_stride 2 hands the criterion its coarse mask logits: the matched queries'
     masks upsampled there must train exactly as if every query's had been upsampled first (the old path)."""
-    from fiptr.model.decoder import upsample_masks
+    from fiptr.model.stride import to_label_grid as upsample_masks
 
     gen = torch.Generator().manual_seed(5)
     targets = make_targets(gen)

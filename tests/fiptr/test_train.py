@@ -284,7 +284,7 @@ def test_auto_precision_is_decided_once_and_kept_by_a_resumed_run(data, tmp_path
     monkeypatch.setattr(precision, "cpu_flags", lambda: set())  # resumed on a machine without bf16
     seen = []
     real = train_module.compute_losses
-    monkeypatch.setattr(train_module, "compute_losses", lambda *a, **k: seen.append(a[4]) or real(*a, **k))
+    monkeypatch.setattr(train_module, "compute_losses", lambda *a, **k: seen.append(a[3]) or real(*a, **k))
     # the same config with 4 steps: --resume continues the 2-step run's checkpoint as a longer run would
     state = load_checkpoint(tmp_path / "r" / "checkpoint.pt")
     state["config"]["train"]["steps"] = 4

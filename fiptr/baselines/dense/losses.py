@@ -12,7 +12,11 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from fiptr.model.losses import CountMean, SetCriterion, _identity
+from fiptr.config import ModelConfig
+from fiptr.model.auxiliary import encoder_terms
+from fiptr.model.family import Criterion
+from fiptr.model.losses import CountMean, flow_loss, identity_count, weighted_sum
+from simdata.geometry import BEVGrid
 
 TERMS = ("loss_seg", "loss_centerness", "loss_offset", "loss_flow")
 
@@ -45,11 +49,11 @@ def dense_targets(instance: Tensor, sigma_cells: float) -> dict[str, Tensor]:
             "offset_mask": mask.view(B, T, H, W), "centres": centres}  # fmt: skip
 
 
-class DenseCriterion(nn.Module):
+class DenseTerms(nn.Module):
     """forward(outputs, batch) -> the unweighted terms: weighted BCE segmentation over the hardest top_k_ratio of
     each frame's cells (FIERY's top-k), L2 centerness (summed over all
-    cells, divided by the instance cells), L1 offset (instance cells), and the FipTR flow term
-    (SetCriterion.loss_flow) on t = 1..T_out."""
+    cells, divided by the instance cells), L1 offset (instance cells), and FipTR's flow term
+    (fiptr.model.losses.flow_loss) on t = 1..T_out."""
 
     def __init__(self, *, sigma_cells: float, seg_pos_weight: float, top_k_ratio: float = 0.25) -> None:
         super().__init__()
@@ -61,7 +65,7 @@ class DenseCriterion(nn.Module):
         tgt = dense_targets(instance, self.sigma_cells)
         fg = (instance > 0).float()
         weight = 1 + (self.seg_pos_weight - 1) * fg
-        reduce = count_mean or _identity
+        reduce = count_mean or identity_count
         # FIERY's top-k: only the hardest top_k_ratio of each frame's cells count (vehicles cover ~1 % of them)
         per_cell = F.binary_cross_entropy_with_logits(outputs["seg_logits"], fg, reduction="none") * weight
         k = max(1, round(self.top_k_ratio * per_cell[0, 0].numel()))
@@ -74,12 +78,30 @@ class DenseCriterion(nn.Module):
         centerness = (outputs["centerness"] - tgt["centerness"]).square().sum() / instance_cells
         on = reduce(2 * m.sum()).clamp_min(1.0)  # both channels of every instance cell
         offset = ((outputs["offset"] - tgt["offset"]).abs() * m).sum() / on
-        flow = SetCriterion.loss_flow(outputs["pred_flow"], batch["flow"][:, 1:], batch["flow_mask"][:, 1:], count_mean)
+        flow = flow_loss(outputs["pred_flow"], batch["flow"][:, 1:], batch["flow_mask"][:, 1:], count_mean)
         return {"loss_seg": seg, "loss_centerness": centerness, "loss_offset": offset, "loss_flow": flow}
 
-    @staticmethod
-    def total(losses: dict[str, Tensor], log_vars: Tensor) -> Tensor:
-        """FIERY's uncertainty weighting of the TERMS, log_vars [len(TERMS)] being the s_i."""
-        return torch.stack(
-            [torch.exp(-log_vars[i]) * losses[k] / 2 + log_vars[i] / 2 for i, k in enumerate(TERMS)]
-        ).sum()
+
+def uncertainty_weighted(losses: dict[str, Tensor], log_vars: Tensor) -> Tensor:
+    """FIERY's uncertainty weighting of the TERMS, log_vars [len(TERMS)] being the s_i."""
+    return torch.stack([torch.exp(-log_vars[i]) * losses[k] / 2 + log_vars[i] / 2 for i, k in enumerate(TERMS)]).sum()
+
+
+class DenseCriterion(Criterion):
+    """The dense terms with FIERY's learned weights (outputs["log_vars"]), plus the encoder's auxiliary terms with
+    their LossConfig weights; the centerness sigma in cells of the grid's."""
+
+    def __init__(self, cfg: ModelConfig, grid: BEVGrid) -> None:
+        super().__init__()
+        d, self.cfg = cfg.dense, cfg
+        self.terms = DenseTerms(sigma_cells=d.centre_sigma_m / grid.resolution_m, seg_pos_weight=d.seg_pos_weight,
+                                top_k_ratio=d.seg_top_k_ratio)  # fmt: skip
+
+    def forward(self, outputs: dict[str, Tensor], batch: dict[str, Tensor],
+                count_mean: CountMean | None = None) -> tuple[Tensor, dict[str, Tensor]]:  # fmt: skip
+        terms = self.terms(outputs, batch, count_mean)
+        total = uncertainty_weighted(terms, outputs["log_vars"])
+        extra = encoder_terms(outputs, batch, self.cfg, count_mean)
+        if extra:
+            total = total + weighted_sum(extra, self.cfg.loss)
+        return total, {**terms, **extra}

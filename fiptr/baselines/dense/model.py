@@ -6,13 +6,15 @@ from __future__ import annotations
 from typing import Any
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from fiptr.baselines.dense.losses import TERMS
 from fiptr.baselines.dense.postprocess import predict_dense_instances
-from fiptr.config import DenseConfig
-from fiptr.model.fiptr import InstancePredictionModel
+from fiptr.config import DenseConfig, ModelConfig
+from fiptr.model.family import InstancePredictionModel
+from fiptr.model.fiptr import build_encoder_and_predictor
+from fiptr.model.stride import to_label_grid, to_predictor_grid
+from simdata.config import DatasetConfig
 
 
 class DenseHeads(nn.Module):
@@ -56,17 +58,14 @@ class DenseBaseline(InstancePredictionModel):
     def forward(self, batch: dict[str, Any]) -> dict[str, Any]:
         encoded = self.encoder(batch)
         bev, s = encoded["bev"], self.bev_stride
-        predicted = self.predictor(F.avg_pool2d(bev, s) if s > 1 else bev)
+        predicted = self.predictor(to_predictor_grid(bev, s))
         # heads in fp32 whatever the autocast: bf16 centerness has plateaus, each of which the NMS takes for a centre
         with torch.autocast(bev.device.type, enabled=False):
             out = self.heads(predicted["features"].float())
         out["pred_flow"] = predicted["flow"].float()
         if s > 1:  # to the label grid; vectors in label cells
             for key, scale in (("seg_logits", 1), ("centerness", 1), ("offset", s), ("pred_flow", s)):
-                x = out[key]
-                up = F.interpolate(x.flatten(0, x.dim() - 4) if x.dim() == 5 else x, scale_factor=s, mode="bilinear",
-                                   align_corners=False)  # fmt: skip
-                out[key] = scale * up.view(*x.shape[:-2], x.shape[-2] * s, x.shape[-1] * s)
+                out[key] = to_label_grid(out[key], s, scale=scale)
         if "depth_logits" in encoded:
             out["depth_logits"] = encoded["depth_logits"]
         out["log_vars"] = self.log_vars * 1  # through forward, so DDP sees the parameter used
@@ -79,3 +78,10 @@ class DenseBaseline(InstancePredictionModel):
     def foreground_probability(self, out: dict[str, Any]) -> Tensor:
         """sigmoid of the segmentation head, which the post-processing thresholds at 0.5."""
         return out["seg_logits"].float().sigmoid()
+
+
+def build_dense_model(cfg: ModelConfig, data: DatasetConfig) -> DenseBaseline:
+    """The dense baseline on FipTR's encoder and predictor (cfg.predictor.kind; the CNN in the presets)."""
+    encoder, predictor = build_encoder_and_predictor(cfg, data)
+    return DenseBaseline(encoder=encoder, predictor=predictor, embed_dim=cfg.embed_dim, bev_stride=cfg.bev_stride,
+                         dense=cfg.dense)  # fmt: skip

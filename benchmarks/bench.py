@@ -242,8 +242,8 @@ def find_identical_run(root: Path, cmd: list[str], *, preset: str,
     the same device. The
     default model is an entry of every ablation suite; training is deterministic, so it is trained once. Records
     without that identity are never reused."""
+    from fiptr.checkpoint import same_config
     from fiptr.model import MODEL_REVISION
-    from fiptr.train import same_config
 
     run, device = resolved_run(cmd)
     for path in sorted(root.glob(f"*/runs/**/{RECORD}")):
@@ -306,9 +306,9 @@ def train_and_score(entry: Entry, seed: int, *, cmd: list[str], data: Path, dige
 def run_identity(run_dir: Path, digest: str, device: str) -> dict[str, Any]:
     """What a run trained, for reuse by other suites: its checkpoint's config and model revision, the dataset
     digest, the device."""
-    from fiptr.train import CHECKPOINT, load_checkpoint
+    from fiptr.checkpoint import CHECKPOINT, load_checkpoint
 
-    state = load_checkpoint(run_dir / CHECKPOINT)
+    state = load_checkpoint(run_dir / CHECKPOINT).state
     return {"config": state["config"], "model_revision": state["model_revision"], "data_digest": digest,
             "device": device}  # fmt: skip
 

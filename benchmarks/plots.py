@@ -98,8 +98,9 @@ def write_qualitative(out: Path, data: Path, samples: int = 3, device: str = "cp
     predictions and the ground truth on `samples` evenly spaced test samples, stacked."""
     import torch
 
+    from fiptr.checkpoint import load_checkpoint
     from fiptr.pictures import comparison_strip
-    from fiptr.train import load_checkpoint, model_from_checkpoint, to_device
+    from fiptr.train import to_device
     from simdata.dataset import SimBEVDataset, collate
 
     written = []
@@ -107,7 +108,8 @@ def write_qualitative(out: Path, data: Path, samples: int = 3, device: str = "cp
         paths = {name: seed0_checkpoint(out, f"{name}-{track}") for name in ("fiptr", "dense")}
         if not all(p.exists() for p in paths.values()):
             continue
-        models = {name: model_from_checkpoint(load_checkpoint(p, device), device) for name, p in paths.items()}
+        ckpts = {name: load_checkpoint(p, device) for name, p in paths.items()}
+        models = {name: (c.model(device), c.run) for name, c in ckpts.items()}
         ds = SimBEVDataset(data, "test", cameras=track == "cameras")
         strips = []
         for k in range(samples):

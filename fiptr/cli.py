@@ -118,9 +118,9 @@ def cmd_show(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     return 0
 
 
-def open_checkpoint(args: argparse.Namespace, parser: argparse.ArgumentParser) -> dict[str, Any]:
-    """The checkpoint of --checkpoint, or a one-line error naming the flag."""
-    from fiptr.train import load_checkpoint
+def open_checkpoint(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Any:
+    """The checkpoint of --checkpoint (fiptr.checkpoint.Checkpoint), or a one-line error naming the flag."""
+    from fiptr.checkpoint import load_checkpoint
 
     try:
         return load_checkpoint(args.checkpoint)
@@ -128,13 +128,12 @@ def open_checkpoint(args: argparse.Namespace, parser: argparse.ArgumentParser) -
         fail(parser, f"--checkpoint: {e}")
 
 
-def open_split(args: argparse.Namespace, parser: argparse.ArgumentParser, state: dict[str, Any] | None) -> Any:
+def open_split(args: argparse.Namespace, parser: argparse.ArgumentParser, ckpt: Any) -> Any:
     """--split of --data, with images when the checkpoint's model reads cameras; a one-line error if it is empty."""
-    from fiptr.train import checkpoint_run
     from simdata.dataset import SimBEVDataset
     from simdata.storage import DatasetError
 
-    cameras = state is not None and checkpoint_run(state).model.encoder.input == "cameras"
+    cameras = ckpt is not None and ckpt.cameras
     try:
         ds = SimBEVDataset(args.data, args.split, cameras=cameras)
     except DatasetError as e:
@@ -144,33 +143,36 @@ def open_split(args: argparse.Namespace, parser: argparse.ArgumentParser, state:
     return ds
 
 
-def model_for(args: argparse.Namespace, parser: argparse.ArgumentParser, state: dict[str, Any], ds: Any) -> Any:
-    """The checkpoint's (model, run config) on --device, once its data fits the split's."""
-    from fiptr.train import check_data_compatible, model_from_checkpoint
-
+def model_for(args: argparse.Namespace, parser: argparse.ArgumentParser, ckpt: Any, ds: Any) -> Any:
+    """The checkpoint's model on --device, once its data fits the split's."""
     try:
-        check_data_compatible(state, ds.manifest["config"], args.checkpoint, args.data)
-        return model_from_checkpoint(state, args.device, args.checkpoint)
+        ckpt.check_data(ds.manifest["config"], args.data)
+        return ckpt.model(args.device)
     except ValueError as e:
         fail(parser, f"--checkpoint: {e}")
+
+
+def trained_precision(ckpt: Any, device: str) -> bool:
+    """Whether the checkpoint's run trained in bf16: evaluated the same way."""
+    from fiptr.precision import uses_bf16
+
+    return ckpt.bf16 if ckpt.bf16 is not None else uses_bf16(ckpt.run.train.amp, device)
 
 
 def cmd_eval(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from fiptr.evaluate import evaluate
     from simdata.storage import write_json_atomic
 
-    state = open_checkpoint(args, parser) if args.checkpoint is not None else None
-    ds = open_split(args, parser, state)
-    if state is not None:
+    ckpt = open_checkpoint(args, parser) if args.checkpoint is not None else None
+    ds = open_split(args, parser, ckpt)
+    if ckpt is not None:
         from fiptr.evaluate import evaluate_model
-        from fiptr.precision import uses_bf16
 
-        model, run = model_for(args, parser, state, ds)
+        model, threshold = model_for(args, parser, ckpt, ds), ckpt.run.model.mask_threshold
         name = str(args.checkpoint)
-        bf16 = state.get("bf16", uses_bf16(run.train.amp, args.device))  # the precision it was trained in
-        result = evaluate_model(model, ds, device=args.device, threshold=run.model.mask_threshold, amp=bf16,
-                                progress=not args.quiet)  # fmt: skip
-        draw_predictions(model, ds, args.out, args.pictures, args.device, run.model.mask_threshold)
+        result = evaluate_model(model, ds, device=args.device, threshold=threshold,
+                                amp=trained_precision(ckpt, args.device), progress=not args.quiet)  # fmt: skip
+        draw_predictions(model, ds, args.out, args.pictures, args.device, threshold)
     else:
         from fiptr.baselines.reference import build_predictor
 
@@ -187,22 +189,20 @@ def cmd_eval(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 def cmd_diagnose(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from fiptr.diagnose import diagnose_model
     from fiptr.diagnose_picture import diagnosis_picture
-    from fiptr.precision import uses_bf16
     from simdata.show import write_png
     from simdata.storage import write_json_atomic
 
-    state = open_checkpoint(args, parser)
-    ds = open_split(args, parser, state)
-    model, run = model_for(args, parser, state, ds)
+    ckpt = open_checkpoint(args, parser)
+    ds = open_split(args, parser, ckpt)
+    model = model_for(args, parser, ckpt, ds)
     out = args.out or args.checkpoint.with_name(f"diagnosis_{args.split}.json")
-    bf16 = state.get("bf16", uses_bf16(run.train.amp, args.device))  # the precision it was trained in
-    result = diagnose_model(model, ds, threshold=run.model.mask_threshold, device=args.device, limit=args.limit,
-                            amp=bf16, progress=not args.quiet)  # fmt: skip
-    result = {**result, "checkpoint": str(args.checkpoint), "step": state["step"], "data": str(args.data),
+    result = diagnose_model(model, ds, threshold=ckpt.run.model.mask_threshold, device=args.device, limit=args.limit,
+                            amp=trained_precision(ckpt, args.device), progress=not args.quiet)  # fmt: skip
+    result = {**result, "checkpoint": str(args.checkpoint), "step": ckpt.step, "data": str(args.data),
               "split": args.split}  # fmt: skip
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out, result)
-    title = f"{args.checkpoint} (step {state['step']}), {args.split} split"
+    title = f"{args.checkpoint} (step {ckpt.step}), {args.split} split"
     write_png(out.with_suffix(".png"), diagnosis_picture(result, title))
     far = result["outcomes"]["far"]
     shares = {o: sum(far[t][o] for t in far) / max(sum(far[t]["instances"] for t in far), 1)

@@ -26,18 +26,18 @@ from torch.utils.data import DataLoader, Sampler
 from tqdm import tqdm
 
 from fiptr import distributed
+from fiptr.checkpoint import CHECKPOINT, check_resumable, load_checkpoint, save_checkpoint
 from fiptr.config import RunConfig
 from fiptr.evaluate import evaluate_model
 from fiptr.model import MODEL_REVISION
 from fiptr.model.family import Criterion, InstancePredictionModel, ModelFamily
 from fiptr.models import family_of
 from fiptr.precision import uses_bf16
-from simdata.config import DatasetConfig, differing_fields, from_dict, to_dict
+from simdata.config import DatasetConfig, to_dict
 from simdata.dataset import SimBEVDataset, collate
 from simdata.lock import folder_lock
-from simdata.storage import DatasetError, atomic_file, write_text_atomic
+from simdata.storage import DatasetError, write_text_atomic
 
-CHECKPOINT = "checkpoint.pt"
 ModuleT = TypeVar("ModuleT", bound=nn.Module)
 METRICS = "metrics.jsonl"
 
@@ -142,72 +142,6 @@ def _to_float(v: Any) -> Any:
     return v
 
 
-def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
-    """torch.save under a temporary name, then rename: a kill or full disk never leaves half a checkpoint
-    under the real name, and the previous checkpoint stays until the new one is whole."""
-    with atomic_file(path) as tmp, open(tmp, "wb") as f:
-        torch.save(state, f)  # into a file object: a failed write is an OSError with its errno, not torch's own
-
-
-def load_checkpoint(path: Path, device: torch.device | str = "cpu") -> dict[str, Any]:
-    """A checkpoint written by `fiptr train` (plain dict; weights_only=True); ValueError naming the file if
-    it is not one."""
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"{path}: no checkpoint")
-    try:
-        state = torch.load(path, map_location=device, weights_only=True)
-    except Exception as e:  # torch raises RuntimeError, UnpicklingError, EOFError, ... for a damaged file
-        raise ValueError(f"{path}: not a readable fiptr checkpoint ({type(e).__name__}: {e})") from e
-    missing = [k for k in ("model", "config", "data_config", "step") if not isinstance(state, dict) or k not in state]
-    if missing:
-        raise ValueError(f"{path}: not a fiptr checkpoint (no {missing[0]!r} entry)")
-    try:  # the configs parse whole (types, ranges, no unknown keys), so no later lookup meets a hole
-        from_dict(RunConfig, state["config"])
-        from_dict(DatasetConfig, state["data_config"])
-    except ValueError as e:
-        raise ValueError(f"{path}: a damaged checkpoint ({e})") from e
-    weights = state["model"]
-    if not isinstance(weights, dict) or not all(isinstance(v, torch.Tensor) for v in weights.values()):
-        raise ValueError(f"{path}: a damaged checkpoint (entry 'model' is not a mapping of tensors)")
-    if not isinstance(state["step"], int) or state["step"] < 0:
-        raise ValueError(f"{path}: a damaged checkpoint (entry 'step' is {state['step']!r})")
-    revision = state.get("model_revision", 1)
-    if revision != MODEL_REVISION:
-        raise ValueError(f"{path}: written by fiptr's model revision {revision}, whose weights mean something "
-                         f"else than revision {MODEL_REVISION}'s (fiptr.model.MODEL_REVISION); retrain it")  # fmt: skip
-    return state
-
-
-def checkpoint_run(state: dict[str, Any]) -> RunConfig:
-    """The run config of a checkpoint that load_checkpoint accepted."""
-    return from_dict(RunConfig, state["config"])
-
-
-def load_weights(model: nn.Module, state: dict[str, Any], path: Path | None = None) -> None:
-    """The checkpoint's weights into `model`; ValueError (not load_state_dict's RuntimeError) if they do not fit."""
-    try:
-        model.load_state_dict(state["model"])
-    except RuntimeError as e:
-        where = f"{path}: " if path else ""
-        lines = [line.strip() for line in str(e).splitlines() if line.strip()]
-        detail = lines[1] if len(lines) > 1 else lines[0]  # the first line only says "Error(s) in loading ..."
-        raise ValueError(f"{where}the checkpoint's weights do not fit its config ({detail})") from e
-
-
-def check_data_compatible(state: dict[str, Any], data_config: dict[str, Any], path: Path, data_dir: Path) -> None:
-    """A checkpoint runs only on data of its grid, window and (camera track) cameras; name what differs."""
-    cameras = checkpoint_run(state).model.encoder.input == "cameras"
-    fields = [("grid",), ("labels", "past_frames"), ("labels", "future_frames")] + ([("camera",)] if cameras else [])
-    for keys in fields:
-        theirs: Any = state["data_config"]
-        ours: Any = data_config
-        for k in keys:
-            theirs, ours = theirs.get(k), ours.get(k)
-        if theirs != ours:
-            raise ValueError(f"{path} was trained on data with another {'.'.join(keys)} than {data_dir} "
-                             f"({theirs!r} there, {ours!r} here)")  # fmt: skip
-
-
 def train(run: RunConfig, data_dir: Path, out_dir: Path, *, device: str = "cpu", resume: bool = False,
           progress: bool = True, family: ModelFamily | None = None) -> dict[str, Any]:  # fmt: skip
     """Train the model of `family` (default: the one run.model.kind names) on `data_dir`'s train split into
@@ -251,19 +185,16 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
     ckpt_path = out_dir / CHECKPOINT
     stored_bf16 = None
     if resume and ckpt_path.exists():
-        state = load_checkpoint(ckpt_path, dev)
-        check_resumable(state, run, ctx.world_size, ckpt_path)
-        check_data_compatible(state, to_dict(data_cfg), ckpt_path, data_dir)
-        missing = [k for k in ("optimizer", "scheduler", "rng") if k not in state]
-        if missing:
-            raise ValueError(f"{ckpt_path}: cannot resume (no {missing[0]!r} entry)")
-        load_weights(model, state, ckpt_path)
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-        step = int(state["step"])
-        best = state.get("best", best)
-        stored_bf16 = state.get("bf16")  # absent before train.amp "auto": then the config's amp decides
-        torch.set_rng_state(state["rng"]["torch"])
+        ckpt = load_checkpoint(ckpt_path, dev)
+        check_resumable(ckpt.state, run, ctx.world_size, ckpt_path)
+        ckpt.check_data(to_dict(data_cfg), data_dir)
+        ckpt.require_training_state()
+        ckpt.load_into(model)
+        optimizer.load_state_dict(ckpt.state["optimizer"])
+        scheduler.load_state_dict(ckpt.state["scheduler"])
+        step, best = ckpt.step, ckpt.best or best
+        stored_bf16 = ckpt.bf16  # None before train.amp "auto": then the config's amp decides
+        torch.set_rng_state(ckpt.state["rng"]["torch"])
     if ctx.is_main:  # records past the checkpoint, or of a run that failed before its first one, go
         truncate_metrics(out_dir / METRICS, step)
     trained: nn.Module = model
@@ -376,50 +307,5 @@ def _record_step(line: str) -> float:
         return math.inf  # a line cut short by the kill
 
 
-def _leaf(d: dict[str, Any], dotted: str) -> Any:
-    for key in dotted.split("."):
-        d = d.get(key) if isinstance(d, dict) else None  # type: ignore[assignment]
-    return d
-
-
-def same_config(stored: Any, run: RunConfig) -> bool:
-    """A checkpoint's config is the run's if it reads back as it, fields added since with their defaults (so a
-    run written before a new config field resumes under the newer code)."""
-    try:
-        return from_dict(RunConfig, stored) == run
-    except (ValueError, TypeError):
-        return False
-
-
-def check_resumable(state: dict[str, Any], run: RunConfig, world_size: int, path: Path) -> None:
-    """--resume continues only the run that wrote the checkpoint: same config, same number of ranks."""
-    if not same_config(state.get("config"), run):
-        theirs, ours = state.get("config") or {}, to_dict(run)
-        try:  # name the field that differs, not one added since (absent there)
-            theirs = to_dict(from_dict(RunConfig, theirs))
-        except (ValueError, TypeError):
-            pass
-        shown = ", ".join(f"{k}: {_leaf(theirs, k)!r} there, {_leaf(ours, k)!r} here"
-                          for k in differing_fields(theirs, ours)[:3])  # fmt: skip
-        raise ValueError(f"--resume: {path} was trained with another config ({shown}); use a new --out")
-    if int(state.get("world_size", 1)) != world_size:
-        raise ValueError(
-            f"--resume: {path} was written by a run on {state.get('world_size', 1)} ranks, this one has "
-            f"{world_size}; the global batch would change (resume with the same --nproc_per_node)"
-        )
-
-
 def _scores(result: dict[str, Any]) -> dict[str, Any]:
     return {k: result[k] for k in ("iou_near", "iou_far", "vpq_near", "vpq_far", "samples")}
-
-
-def model_from_checkpoint(
-    state: dict[str, Any], device: torch.device | str = "cpu", path: Path | None = None,
-    family: ModelFamily | None = None,
-) -> tuple[InstancePredictionModel, RunConfig]:  # fmt: skip
-    """The model of a checkpoint (eval mode) and its run config; ValueError if the weights do not fit the config."""
-    run = checkpoint_run(state)
-    family = family or family_of(run.model.kind)
-    model = family.build_model(run.model, from_dict(DatasetConfig, state["data_config"]))
-    load_weights(model, state, path)
-    return model.to(device).eval(), run

@@ -9,8 +9,9 @@ import sys
 import pytest
 import torch
 
+from fiptr.checkpoint import check_resumable
 from fiptr.config import PRESETS
-from fiptr.train import StepSampler, check_resumable
+from fiptr.train import StepSampler
 from simdata.config import PRESETS as DATA_PRESETS
 from simdata.config import to_dict
 

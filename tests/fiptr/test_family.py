@@ -11,10 +11,11 @@ import torch.nn.functional as F
 from torch import nn
 
 import fiptr.train as train_module
+from fiptr.checkpoint import load_checkpoint
 from fiptr.config import PRESETS
 from fiptr.evaluate import evaluate_model
 from fiptr.model.family import Criterion, InstancePredictionModel, ModelFamily
-from fiptr.train import load_checkpoint, model_from_checkpoint, train
+from fiptr.train import train
 from simdata.config import PRESETS as DATA_PRESETS
 from simdata.dataset import SimBEVDataset
 from tests.helpers import straight_dataset
@@ -84,9 +85,9 @@ def test_a_third_family_trains_resumes_and_evaluates_through_the_run_layer(data,
     assert losses[-1] < losses[0] - 0.1 and all(r["loss"] == 2 * r["loss_bce"] for r in records if "split" not in r)
     assert result["vpq_near"] > 0.5  # the present frame of a persistence model is right
 
-    state = load_checkpoint(out / "checkpoint.pt")
-    model, _ = model_from_checkpoint(state, family=PERSISTENCE)
-    assert model.gain.item() == pytest.approx(state["model"]["gain"].item()) and model.gain.item() > 0.5
+    ckpt = load_checkpoint(out / "checkpoint.pt")
+    model = ckpt.model(family=PERSISTENCE)
+    assert model.gain.item() == pytest.approx(ckpt.weights["gain"].item()) and model.gain.item() > 0.5
     scores = evaluate_model(model, SimBEVDataset(data, "val", cameras=False), progress=False)
     assert scores["vpq_near"] == pytest.approx(result["vpq_near"])
 

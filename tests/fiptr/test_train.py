@@ -8,9 +8,10 @@ import pytest
 import torch
 
 import fiptr.train as train_module
+from fiptr.checkpoint import load_checkpoint
 from fiptr.cli import main
 from fiptr.config import PRESETS
-from fiptr.train import load_checkpoint, lr_factor, model_from_checkpoint, train
+from fiptr.train import lr_factor, train
 from simdata.config import PRESETS as DATA_PRESETS
 
 
@@ -43,10 +44,10 @@ def test_training_writes_metrics_and_a_weights_only_checkpoint(data, tmp_path):
     # the validation loss, beside the training loss: the same terms, weighted the same way
     assert all(r["loss"] > 0 and r.keys() >= steps[0].keys() - {"grad_norm", "lr", "samples_per_s", "elapsed_s"}
                for r in vals)  # fmt: skip
-    state = load_checkpoint(tmp_path / "run" / "checkpoint.pt")  # weights_only=True inside
-    assert state["step"] == 4
-    model, loaded = model_from_checkpoint(state)
-    assert loaded == run
+    ckpt = load_checkpoint(tmp_path / "run" / "checkpoint.pt")  # weights_only=True inside
+    assert ckpt.step == 4 and ckpt.run == run
+    model = ckpt.model()
+    assert not model.training and all(torch.equal(v, ckpt.weights[k]) for k, v in model.state_dict().items())
 
 
 def losses_by_step(run_dir):
@@ -81,12 +82,12 @@ def test_killed_and_resumed_run_equals_an_uninterrupted_one(data, tmp_path, monk
     with pytest.raises(KeyboardInterrupt):
         train(run, data, tmp_path / "resumed", progress=False)
     monkeypatch.undo()
-    assert load_checkpoint(tmp_path / "resumed" / "checkpoint.pt")["step"] == 3
+    assert load_checkpoint(tmp_path / "resumed" / "checkpoint.pt").step == 3
     torch.manual_seed(999)
     train(run, data, tmp_path / "resumed", resume=True, progress=False)
 
-    a = load_checkpoint(tmp_path / "straight" / "checkpoint.pt")["model"]
-    b = load_checkpoint(tmp_path / "resumed" / "checkpoint.pt")["model"]
+    a = load_checkpoint(tmp_path / "straight" / "checkpoint.pt").weights
+    b = load_checkpoint(tmp_path / "resumed" / "checkpoint.pt").weights
     assert a.keys() == b.keys()
     for k in a:
         assert torch.equal(a[k], b[k]), k
@@ -101,7 +102,7 @@ def test_resume_refuses_another_config(data, tmp_path):
 
 
 def test_resume_accepts_a_checkpoint_written_before_a_config_field_was_added(tmp_path):
-    from fiptr.train import check_resumable
+    from fiptr.checkpoint import check_resumable
     from simdata.config import to_dict
 
     run = run_cfg()
@@ -150,9 +151,9 @@ def test_a_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(data, tmp_p
         FloatingPointError, match=r"loss is nan at step 2; the last good checkpoint is .*checkpoint\.pt"
     ):
         train(run, data, tmp_path / "run", progress=False)
-    state = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
-    assert state["step"] == 2
-    assert all(torch.isfinite(v).all() for v in state["model"].values() if v.is_floating_point())
+    ckpt = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    assert ckpt.step == 2
+    assert all(torch.isfinite(v).all() for v in ckpt.weights.values() if v.is_floating_point())
 
 
 def test_an_infinite_loss_stops_the_run_too(data, tmp_path, monkeypatch):
@@ -198,7 +199,7 @@ def test_damaged_or_foreign_checkpoints_are_named(data, tmp_path, capsys):
         err = capsys.readouterr().err
         assert name in err and "--checkpoint" in err
     # a checkpoint of another grid: named field, both values
-    state = load_checkpoint(run_dir / "checkpoint.pt")
+    state = load_checkpoint(run_dir / "checkpoint.pt").state
     state["data_config"]["grid"]["resolution_m"] = 0.5
     torch.save(state, tmp_path / "grid.pt")
     with pytest.raises(SystemExit):
@@ -207,12 +208,13 @@ def test_damaged_or_foreign_checkpoints_are_named(data, tmp_path, capsys):
         )
     assert "another grid" in capsys.readouterr().err
     # weights that do not fit the config
-    state = load_checkpoint(run_dir / "checkpoint.pt")
+    state = load_checkpoint(run_dir / "checkpoint.pt").state
     state["config"]["model"]["embed_dim"] = 16
-    with pytest.raises(ValueError, match="weights do not fit its config"):
-        model_from_checkpoint(state)
+    torch.save(state, tmp_path / "narrow.pt")
+    with pytest.raises(ValueError, match="narrow.pt: the checkpoint's weights do not fit its config"):
+        load_checkpoint(tmp_path / "narrow.pt").model()
     # a checkpoint of the model before its box centres were coded in metres: the same config, other weights
-    state = load_checkpoint(run_dir / "checkpoint.pt")
+    state = load_checkpoint(run_dir / "checkpoint.pt").state
     del state["model_revision"]
     torch.save(state, tmp_path / "old.pt")
     with pytest.raises(ValueError, match="model revision 1, whose weights mean something else than revision 2"):
@@ -238,7 +240,7 @@ def test_patience_stops_at_the_plateau_and_a_resumed_run_remembers_the_best(data
     records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert records[-1] == {"step": 4, "stopped": "plateau", "best": {"step": 2, "score": 0.3}}
     assert max(r["step"] for r in records if "grad_norm" in r) == 4  # step 5 (and its 0.9) never came
-    assert load_checkpoint(tmp_path / "run" / "checkpoint.pt")["best"] == {"step": 2, "score": 0.3}
+    assert load_checkpoint(tmp_path / "run" / "checkpoint.pt").best == {"step": 2, "score": 0.3}
 
     # a run killed after step 3's checkpoint resumes with the best of step 2 and stops at step 4 all the same
     calls.clear()
@@ -267,8 +269,8 @@ def test_the_fast_step_options_train_the_same_run_as_the_plain_step(data, tmp_pa
     # Adam turns rounding-level gradient differences of near-zero gradients into whole updates, so the weights
     # agree to within the few steps' reach (lr x steps), not to rounding
     reach = fast.train.lr * 4
-    wa = load_checkpoint(tmp_path / "fast" / "checkpoint.pt")["model"]
-    wb = load_checkpoint(tmp_path / "plain" / "checkpoint.pt")["model"]
+    wa = load_checkpoint(tmp_path / "fast" / "checkpoint.pt").weights
+    wb = load_checkpoint(tmp_path / "plain" / "checkpoint.pt").weights
     for k in wa:
         torch.testing.assert_close(wa[k], wb[k], rtol=1e-3, atol=reach, msg=k)
 
@@ -280,16 +282,16 @@ def test_auto_precision_is_decided_once_and_kept_by_a_resumed_run(data, tmp_path
     run = dataclasses.replace(run, train=dataclasses.replace(run.train, amp="auto"))
     monkeypatch.setattr(precision, "cpu_flags", lambda: {"amx_bf16"})
     train(dataclasses.replace(run, train=dataclasses.replace(run.train, steps=2)), data, tmp_path / "r", progress=False)
-    assert load_checkpoint(tmp_path / "r" / "checkpoint.pt")["bf16"] is True
+    assert load_checkpoint(tmp_path / "r" / "checkpoint.pt").bf16 is True
     monkeypatch.setattr(precision, "cpu_flags", lambda: set())  # resumed on a machine without bf16
     seen = []
     real = train_module.compute_losses
     monkeypatch.setattr(train_module, "compute_losses", lambda *a, **k: seen.append(a[3]) or real(*a, **k))
     # the same config with 4 steps: --resume continues the 2-step run's checkpoint as a longer run would
-    state = load_checkpoint(tmp_path / "r" / "checkpoint.pt")
+    state = load_checkpoint(tmp_path / "r" / "checkpoint.pt").state
     state["config"]["train"]["steps"] = 4
     train_module.save_checkpoint(tmp_path / "r" / "checkpoint.pt", state)
     train(run, data, tmp_path / "r", resume=True, progress=False)
-    assert seen == [True, True] and load_checkpoint(tmp_path / "r" / "checkpoint.pt")["bf16"] is True
+    assert seen == [True, True] and load_checkpoint(tmp_path / "r" / "checkpoint.pt").bf16 is True
     train(run, data, tmp_path / "fresh", progress=False)  # a new run on this machine decides anew
-    assert load_checkpoint(tmp_path / "fresh" / "checkpoint.pt")["bf16"] is False
+    assert load_checkpoint(tmp_path / "fresh" / "checkpoint.pt").bf16 is False

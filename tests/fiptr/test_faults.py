@@ -165,6 +165,16 @@ def test_an_output_path_under_a_regular_file_names_it(capsys, tmp_path, data, co
     assert_one_line(code, err, blocker)
 
 
+@pytest.mark.parametrize("command", ["eval", "generate", "train"])
+def test_an_unwritable_system_target_names_it(capsys, data, command):
+    out = Path("/proc/fiptr-test-target/x")  # no file or folder can be made under /proc
+    argv = {"eval": ["eval", "--data", data, "--predictor", "static", "--out", out / "r.json", "--quiet"],
+            "generate": ["generate", "--out", out, *GEN],
+            "train": ["train", "--data", data, "--out", out, *TRAIN]}[command]  # fmt: skip
+    code, err = run(capsys, *argv)
+    assert_one_line(code, err, "/proc/fiptr-test-target")
+
+
 @pytest.mark.parametrize("command", ["show", "eval"])
 def test_an_output_path_that_is_a_folder_is_refused(capsys, tmp_path, data, command, canaries):
     out = tmp_path / "beside"

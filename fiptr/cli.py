@@ -143,58 +143,48 @@ def open_split(args: argparse.Namespace, parser: argparse.ArgumentParser, ckpt: 
     return ds
 
 
-def model_for(args: argparse.Namespace, parser: argparse.ArgumentParser, ckpt: Any, ds: Any) -> Any:
-    """The checkpoint's model on --device, once its data fits the split's."""
+def check_fits(args: argparse.Namespace, parser: argparse.ArgumentParser, ckpt: Any, ds: Any) -> None:
+    """The checkpoint runs on the split's data (grid, window, cameras), or a one-line error naming the flag."""
     try:
         ckpt.check_data(ds.manifest["config"], args.data)
-        return ckpt.model(args.device)
     except ValueError as e:
         fail(parser, f"--checkpoint: {e}")
 
 
-def trained_precision(ckpt: Any, device: str) -> bool:
-    """Whether the checkpoint's run trained in bf16: evaluated the same way."""
-    from fiptr.precision import uses_bf16
-
-    return ckpt.bf16 if ckpt.bf16 is not None else uses_bf16(ckpt.run.train.amp, device)
-
-
 def cmd_eval(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from fiptr.evaluate import evaluate
+    from fiptr.evaluate import evaluate, evaluate_checkpoint, format_scores
     from simdata.storage import write_json_atomic
 
     ckpt = open_checkpoint(args, parser) if args.checkpoint is not None else None
     ds = open_split(args, parser, ckpt)
     if ckpt is not None:
-        from fiptr.evaluate import evaluate_model
+        check_fits(args, parser, ckpt, ds)
+        result = evaluate_checkpoint(ckpt, ds, args.out, device=args.device, pictures=args.pictures,
+                                     progress=not args.quiet)  # fmt: skip
+        print(format_scores(args.checkpoint.parent.name or str(args.checkpoint), result))
+        return 0
+    from fiptr.baselines.reference import build_predictor
 
-        model, threshold = model_for(args, parser, ckpt, ds), ckpt.run.model.mask_threshold
-        name = str(args.checkpoint)
-        result = evaluate_model(model, ds, device=args.device, threshold=threshold,
-                                amp=trained_precision(ckpt, args.device), progress=not args.quiet)  # fmt: skip
-        draw_predictions(model, ds, args.out, args.pictures, args.device, threshold)
-    else:
-        from fiptr.baselines.reference import build_predictor
-
-        name = args.predictor
-        predict = build_predictor(args.predictor, grid=ds.grid, dt_s=ds.config.sim.keyframe_s)
-        result = evaluate(ds, predict, ds.grid, progress=not args.quiet)
-    result = {**result, "predictor": name, "data": str(args.data), "split": args.split}
+    predict = build_predictor(args.predictor, grid=ds.grid, dt_s=ds.config.sim.keyframe_s)
+    result = evaluate(ds, predict, ds.grid, progress=not args.quiet)
+    result = {**result, "predictor": args.predictor, "data": str(args.data), "split": args.split}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(args.out, result)
-    print(format_scores(Path(name).parent.name or name, result))
+    print(format_scores(args.predictor, result))
     return 0
 
 
 def cmd_diagnose(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from fiptr.diagnose import diagnose_model
     from fiptr.diagnose_picture import diagnosis_picture
+    from fiptr.evaluate import format_scores, trained_precision
     from simdata.show import write_png
     from simdata.storage import write_json_atomic
 
     ckpt = open_checkpoint(args, parser)
     ds = open_split(args, parser, ckpt)
-    model = model_for(args, parser, ckpt, ds)
+    check_fits(args, parser, ckpt, ds)
+    model = ckpt.model(args.device)
     out = args.out or args.checkpoint.with_name(f"diagnosis_{args.split}.json")
     result = diagnose_model(model, ds, threshold=ckpt.run.model.mask_threshold, device=args.device, limit=args.limit,
                             amp=trained_precision(ckpt, args.device), progress=not args.quiet)  # fmt: skip
@@ -215,35 +205,9 @@ def cmd_diagnose(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
     return 0
 
 
-def draw_predictions(model: Any, ds: Any, out: Path, count: int, device: str, threshold: float) -> None:
-    """PNGs of the first `count` evenly spaced samples: ground truth above prediction, t = 0..4 across."""
-    import torch
-
-    from fiptr.pictures import prediction_strip
-    from fiptr.train import to_device
-    from simdata.dataset import collate
-    from simdata.show import write_png
-
-    for k in range(count):
-        i = k * len(ds) // max(count, 1)
-        batch = collate([ds[i]])
-        batch = to_device(batch, torch.device(device))
-        with torch.no_grad():
-            o = model(batch)
-        pred = model.instances(o, threshold)[0].cpu().numpy()
-        strip = prediction_strip(batch["instance"][0].cpu().numpy(), pred, batch["drivable"][0].cpu().numpy())
-        write_png(out.with_name(f"{out.stem}_sample{i}.png"), strip)
-
-
-def format_scores(name: str, r: dict) -> str:
-    return (
-        f"{name:>18}: IoU near {100 * r['iou_near']:5.1f} far {100 * r['iou_far']:5.1f} | "
-        f"VPQ near {100 * r['vpq_near']:5.1f} far {100 * r['vpq_far']:5.1f}  ({r['samples']} samples)"
-    )
-
-
 def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from fiptr.config import resolve_run_config
+    from fiptr.evaluate import format_scores
     from fiptr.train import CHECKPOINT, train
     from simdata.storage import DatasetError, read_manifest
 

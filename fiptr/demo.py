@@ -23,8 +23,8 @@ What the numbers mean (IoU: vehicle cells; VPQ: instances tracked with their ids
 
 def run_demo(out: Path, *, workers: int = 2, steps: int = DEMO_STEPS) -> int:
     from fiptr.baselines.reference import PREDICTORS, build_predictor
-    from fiptr.cli import format_scores
-    from fiptr.evaluate import evaluate
+    from fiptr.checkpoint import load_checkpoint
+    from fiptr.evaluate import evaluate, evaluate_checkpoint, format_scores
     from simdata.dataset import SimBEVDataset
     from simdata.generate import generate_dataset
     from simdata.show import show_sample
@@ -49,7 +49,6 @@ def run_demo(out: Path, *, workers: int = 2, steps: int = DEMO_STEPS) -> int:
     picture = show_sample(data, 0, out / "sample.png", split="test")
     print(f"      wrote {picture}: cameras, BEV instances (future faded) and backward flow")
 
-    from fiptr.cli import main as cli_main
     from fiptr.config import resolve_run_config
     from fiptr.train import train
 
@@ -59,7 +58,8 @@ def run_demo(out: Path, *, workers: int = 2, steps: int = DEMO_STEPS) -> int:
     run = resolve_run_config("tiny", input="oracle-bev", sets=sets)
     train(run, data, run_dir, resume=(run_dir / "checkpoint.pt").exists())
     print("[4/4] scoring it on the test split")
-    code = cli_main(["eval", "--data", str(data), "--checkpoint", str(run_dir / "checkpoint.pt"),
-                     "--out", str(out / "eval_fiptr.json"), "--pictures", "2", "--quiet"])  # fmt: skip
+    result = evaluate_checkpoint(load_checkpoint(run_dir / "checkpoint.pt"), ds, out / "eval_fiptr.json", pictures=2,
+                                 progress=False)  # fmt: skip
+    print(format_scores("fiptr", result))
     print(EXPLANATION.format(train=len(SimBEVDataset(data, "train", cameras=False))))
-    return code
+    return 0

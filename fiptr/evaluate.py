@@ -10,9 +10,13 @@ import torch
 from tqdm import tqdm
 
 from fiptr.metrics import InstanceMetrics
+from simdata.dataset import collate, to_device
 from simdata.geometry import BEVGrid
 
 if TYPE_CHECKING:
+    from pathlib import Path
+
+    from fiptr.checkpoint import Checkpoint
     from fiptr.model.family import InstancePredictionModel
 
 RANGES_M = {"near": 30.0, "far": 100.0}
@@ -83,7 +87,6 @@ def evaluate_model(
     from fiptr.detection import DetectionMetrics
     from fiptr.model.inference import decode_detections
     from simdata.config import CLASSES
-    from simdata.dataset import collate
 
     was_training = model.training
     model.eval()
@@ -96,7 +99,7 @@ def evaluate_model(
     has_boxes = False
     loss_sums: dict[str, float] = {}
     for batch in tqdm(loader, desc="eval", unit="batch", disable=not progress, dynamic_ncols=True):
-        batch = {k: [x.to(dev) for x in v] if isinstance(v, list) else v.to(dev) for k, v in batch.items()}
+        batch = to_device(batch, dev)
         with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=amp):
             out = model(batch)
         pred = model.instances(out, threshold)
@@ -118,3 +121,49 @@ def evaluate_model(
     if loss_fn is not None:
         result["losses"] = {key: total / max(metrics.samples, 1) for key, total in loss_sums.items()}
     return result
+
+
+def evaluate_checkpoint(ckpt: Checkpoint, dataset: Any, out: Path, *, device: str = "cpu", pictures: int = 3,
+                        progress: bool = True) -> dict[str, Any]:  # fmt: skip
+    """`fiptr eval --checkpoint`: a checkpoint's scores on a split, in the precision it trained in, written to the
+    JSON `out` with `pictures` prediction PNGs beside it; returns what was written."""
+    from simdata.storage import write_json_atomic
+
+    model, threshold = ckpt.model(device), ckpt.run.model.mask_threshold
+    amp = trained_precision(ckpt, device)
+    result = evaluate_model(model, dataset, device=device, threshold=threshold, amp=amp, progress=progress)
+    draw_predictions(model, dataset, out, pictures, device, threshold)
+    result = {**result, "predictor": str(ckpt.path), "data": str(dataset.root), "split": dataset.split}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out, result)
+    return result
+
+
+def trained_precision(ckpt: Checkpoint, device: str) -> bool:
+    """Whether the checkpoint's run trained in bf16 (so it is evaluated the same way)."""
+    from fiptr.precision import uses_bf16
+
+    return ckpt.bf16 if ckpt.bf16 is not None else uses_bf16(ckpt.run.train.amp, device)
+
+
+@torch.no_grad()
+def draw_predictions(model: InstancePredictionModel, dataset: Any, out: Path, count: int, device: str,
+                     threshold: float) -> None:  # fmt: skip
+    """PNGs beside `out` of `count` evenly spaced samples: ground truth above prediction, t = 0..4 across."""
+    from fiptr.pictures import prediction_strip
+    from simdata.show import write_png
+
+    for k in range(count):
+        i = k * len(dataset) // max(count, 1)
+        batch = to_device(collate([dataset[i]]), device)
+        pred = model.instances(model(batch), threshold)[0].cpu().numpy()
+        strip = prediction_strip(batch["instance"][0].cpu().numpy(), pred, batch["drivable"][0].cpu().numpy())
+        write_png(out.with_name(f"{out.stem}_sample{i}.png"), strip)
+
+
+def format_scores(name: str, r: dict[str, Any]) -> str:
+    """One line of a result's IoU and VPQ, near and far."""
+    return (
+        f"{name:>18}: IoU near {100 * r['iou_near']:5.1f} far {100 * r['iou_far']:5.1f} | "
+        f"VPQ near {100 * r['vpq_near']:5.1f} far {100 * r['vpq_far']:5.1f}  ({r['samples']} samples)"
+    )

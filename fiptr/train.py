@@ -34,7 +34,7 @@ from fiptr.model.family import Criterion, InstancePredictionModel, ModelFamily
 from fiptr.models import family_of
 from fiptr.precision import uses_bf16
 from simdata.config import DatasetConfig, to_dict
-from simdata.dataset import SimBEVDataset, collate
+from simdata.dataset import SimBEVDataset, collate, to_device
 from simdata.lock import folder_lock
 from simdata.storage import DatasetError, write_text_atomic
 
@@ -105,10 +105,6 @@ def build_optimizer(model: nn.Module, run: RunConfig) -> torch.optim.Optimizer:
     """AdamW as the released config, fused into one kernel call per step unless train.fused_adamw is False."""
     t = run.train
     return torch.optim.AdamW(model.parameters(), lr=t.lr, weight_decay=t.weight_decay, fused=t.fused_adamw or None)
-
-
-def to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
-    return {k: [x.to(device) for x in v] if isinstance(v, list) else v.to(device) for k, v in batch.items()}
 
 
 def compute_losses(

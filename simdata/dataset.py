@@ -138,3 +138,8 @@ def collate(batch: list[dict[str, torch.Tensor]]) -> dict[str, Any]:
         values = [b[key] for b in batch]
         out[key] = values if key in RAGGED_KEYS else torch.stack(values)
     return out
+
+
+def to_device(batch: dict[str, Any], device: torch.device | str) -> dict[str, Any]:
+    """A collated batch on `device` (its per-sample lists too)."""
+    return {k: [x.to(device) for x in v] if isinstance(v, list) else v.to(device) for k, v in batch.items()}

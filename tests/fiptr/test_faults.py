@@ -153,14 +153,16 @@ def test_a_full_disk_at_eval_leaves_no_result(capsys, tmp_path, data, monkeypatc
     assert not out.exists()
 
 
-@pytest.mark.parametrize("command", ["show", "eval", "generate", "train"])
+@pytest.mark.parametrize("command", ["show", "eval", "generate", "train", "bench", "demo"])
 def test_an_output_path_under_a_regular_file_names_it(capsys, tmp_path, data, command, canaries):
     blocker = tmp_path / "beside" / "canary.bin"
     out = blocker / "x"
     argv = {"show": ["show", data, "--out", out],
             "eval": ["eval", "--data", data, "--predictor", "static", "--out", out, "--quiet"],
             "generate": ["generate", "--out", out, *GEN],
-            "train": ["train", "--data", data, "--out", out, *TRAIN]}[command]  # fmt: skip
+            "train": ["train", "--data", data, "--out", out, *TRAIN],
+            "bench": ["bench", "--suite", "speed", "--preset", "tiny", "--data", data, "--out", out, "--quiet"],
+            "demo": ["demo", "--out", out, "--steps", "1"]}[command]  # fmt: skip
     code, err = run(capsys, *argv)
     assert_one_line(code, err, blocker)
 

@@ -159,11 +159,6 @@ class SetCriterion(nn.Module):
         loss_dice = paired_dice_loss(pred, target, eps=self.dice_eps).sum() / num
         return {"loss_mask": loss_mask, "loss_dice": loss_dice}
 
-    @staticmethod
-    def loss_flow(pred_flow: Tensor, flow: Tensor, flow_mask: Tensor, count_mean: CountMean | None = None) -> Tensor:
-        """fiptr.model.losses.flow_loss (a function: the dense baseline trains the same flow term)."""
-        return flow_loss(pred_flow, flow, flow_mask, count_mean)
-
     # -- the whole criterion ---------------------------------------------------------------------------------
 
     def forward(
@@ -200,7 +195,7 @@ class SetCriterion(nn.Module):
         if flow is not None and "pred_flow" in outputs:
             if flow_mask is None:
                 raise ValueError("a flow target needs its flow_mask (which cells are foreground)")
-            losses["loss_flow"] = self.loss_flow(outputs["pred_flow"], flow, flow_mask, count_mean)
+            losses["loss_flow"] = flow_loss(outputs["pred_flow"], flow, flow_mask, count_mean)
         if "objectness_logits" in outputs:
             if self.bev_range is None:
                 raise ValueError("the objectness loss needs the criterion's bev_range")

@@ -13,6 +13,7 @@ from fiptr.model.losses import (
     SetCriterion,
     bev_segmentation_loss,
     build_criterion,
+    flow_loss,
     sigmoid_focal_loss,
     weighted_sum,
 )
@@ -159,16 +160,16 @@ def test_flow_loss_averages_foreground_and_background_apart():
     mask[0, 0, 0, 0] = True
     # step 0: fg elements |1.5| -> 1.0 and 0 -> mean 0.5; bg elements 0.5 -> 0.125, 0, 0, 1 -> 0.5 -> mean 0.15625
     # step 1: no fg; bg all |3| -> 2.5
-    loss = SetCriterion.loss_flow(pred, flow, mask)
+    loss = flow_loss(pred, flow, mask)
     assert loss.item() == pytest.approx(0.5 + 0.15625 + 2.5)
 
 
 def test_flow_loss_without_foreground_is_finite_with_gradients():
     pred = torch.randn(2, T_OUT, 2, H, W, requires_grad=True)
-    loss = SetCriterion.loss_flow(pred, torch.zeros_like(pred), torch.zeros(2, T_OUT, H, W, dtype=torch.bool))
+    loss = flow_loss(pred, torch.zeros_like(pred), torch.zeros(2, T_OUT, H, W, dtype=torch.bool))
     loss.backward()
     assert torch.isfinite(loss) and pred.grad is not None and pred.grad.abs().sum() > 0
-    exact = SetCriterion.loss_flow(torch.zeros(1, 1, 2, H, W), torch.zeros(1, 1, 2, H, W), torch.ones(1, 1, H, W))
+    exact = flow_loss(torch.zeros(1, 1, 2, H, W), torch.zeros(1, 1, 2, H, W), torch.ones(1, 1, H, W))
     assert exact.item() == 0.0
 
 

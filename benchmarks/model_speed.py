@@ -28,6 +28,7 @@ from typing import Any
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from benchmarks.suites import LITE0
 from fiptr.config import RUN_PRESETS, RunConfig
 from fiptr.errors import ChildFailed
 from fiptr.model.stride import to_predictor_grid
@@ -42,6 +43,8 @@ ROWS = (
     ("fiptr", "oracle-bev", ()),
     ("fiptr (bevdet4d)", "cameras", ()),
     ("fiptr (bevformer)", "cameras", ("model.encoder.kind=bevformer",)),
+    # the ImageNet-pretrained backbone as benchmarks.suites.PRETRAINED trains it
+    ("fiptr (bevdet4d, lite0)", "cameras", LITE0),
     ("dense", "oracle-bev", ("model.kind=dense", "model.predictor.kind=cnn")),
     ("dense (bevdet4d)", "cameras", ("model.kind=dense", "model.predictor.kind=cnn")),
 )

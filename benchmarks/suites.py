@@ -179,6 +179,27 @@ BRANCHES = Suite(
     detection=True,
 )
 ABLATIONS = (PREDICTOR, ENCODERS, SHARED, MATCHING, BRANCHES)
+# The camera track with EfficientNet-Lite0's ImageNet weights (its stem and stride-2/4 stages frozen) against the
+# backbone trained from scratch, each for about an hour on the 2-core CPU: a pretrained step costs ~1.9x a scratch
+# one (fiptr.model.encoder.efficientnet), so 800 steps against 1,500. With and without the auxiliary occupancy
+# loss, which the scratch backbone needs to learn at all; and the BEVFormer encoder, which takes off late from
+# scratch.
+LITE0 = ("model.encoder.backbone=efficientnet-lite0", "model.encoder.backbone_frozen_stages=2")
+NO_AUX = ("model.loss.bev_seg=0",)
+SCRATCH_HOUR, LITE0_HOUR = 0.375, 0.2
+PRETRAINED = Suite(
+    "pretrained",
+    "An ImageNet-pretrained camera backbone (EfficientNet-Lite0) against one trained from scratch, ~1 h each",
+    (
+        Entry("scratch", track="cameras", steps_scale=SCRATCH_HOUR),
+        Entry("lite0", track="cameras", overrides=LITE0, steps_scale=LITE0_HOUR),
+        Entry("scratch-no-aux", track="cameras", overrides=NO_AUX, steps_scale=SCRATCH_HOUR),
+        Entry("lite0-no-aux", track="cameras", overrides=LITE0 + NO_AUX, steps_scale=LITE0_HOUR),
+        Entry("bevformer-scratch", track="cameras", overrides=BEVFORMER, steps_scale=LITE0_HOUR),
+        Entry("bevformer-lite0", track="cameras", overrides=BEVFORMER + LITE0, steps_scale=LITE0_HOUR),
+    ),
+    seeds=3,
+)
 
 
 def tiny_suite() -> Suite:
@@ -188,7 +209,7 @@ def tiny_suite() -> Suite:
     from simdata.config import apply_overrides, to_dict
 
     entries, seen = [], []
-    for suite in (MAIN, *ABLATIONS):
+    for suite in (MAIN, *ABLATIONS, PRETRAINED):
         for e in suite.entries:
             key = (e.reference, e.track, to_dict(apply_overrides(RUN_PRESETS["tiny"], list(e.overrides))))
             if key not in seen:
@@ -200,4 +221,4 @@ def tiny_suite() -> Suite:
 
 # measured, not trained: benchmarks.speed_suite.run_speed_suite runs benchmarks.model_speed's rows and the generator
 SPEED = Suite("speed", "Speed and memory", ())
-SUITES: dict[str, Suite] = {s.name: s for s in (MAIN, *ABLATIONS, SPEED)} | {"tiny": tiny_suite()}
+SUITES: dict[str, Suite] = {s.name: s for s in (MAIN, *ABLATIONS, PRETRAINED, SPEED)} | {"tiny": tiny_suite()}

@@ -16,6 +16,7 @@ from simdata.config import check_numbers
 
 # The config's kinds, as types (mypy checks literals against them) and as tuples (the run-time checks and flags)
 EncoderKind = Literal["bevdet4d", "bevformer"]
+BackboneKind = Literal["resnet-scratch", "efficientnet-lite0"]
 Input = Literal["cameras", "oracle-bev"]
 MatchingMode = Literal["multi", "single", "none"]
 MaskLoss = Literal["focal", "bce"]
@@ -23,6 +24,7 @@ Amp = Literal["none", "bf16", "auto"]  # train.amp; what "auto" means on a machi
 PredictorKind = Literal["attention", "cnn", "rnn"]
 ModelKind = Literal["fiptr", "dense"]  # the model families (fiptr.models)
 ENCODERS: tuple[str, ...] = get_args(EncoderKind)
+BACKBONES: tuple[str, ...] = get_args(BackboneKind)
 INPUTS: tuple[str, ...] = get_args(Input)
 MATCHING: tuple[str, ...] = get_args(MatchingMode)
 MASK_LOSSES: tuple[str, ...] = get_args(MaskLoss)
@@ -37,7 +39,13 @@ class EncoderConfig:
 
     kind: EncoderKind = "bevdet4d"
     input: Input = "cameras"
-    backbone_channels: tuple[int, ...] = (32, 64, 128, 256)  # ResNet-style stage widths (strides 4, 8, 16, 32)
+    # "resnet-scratch": the ResNet-style backbone below, from random weights; "efficientnet-lite0": ImageNet
+    # weights from pip (fiptr.model.encoder.efficientnet), its BatchNorm layers frozen unless told otherwise, and
+    # its stem and first `backbone_frozen_stages` stages (of 7) not trained
+    backbone: BackboneKind = "resnet-scratch"
+    backbone_frozen_bn: bool = True
+    backbone_frozen_stages: int = 0
+    backbone_channels: tuple[int, ...] = (32, 64, 128, 256)  # resnet-scratch's stage widths (strides 4..32)
     backbone_blocks: tuple[int, ...] = (1, 1, 2, 1)
     neck_channels: int = 128  # image features after the neck, at feature_stride
     feature_stride: int = 16  # the map LSS lifts: 16 as the released FPN_LSS, or 8 (finer rays on small images)
@@ -54,11 +62,14 @@ class EncoderConfig:
 
     def __post_init__(self) -> None:
         check_numbers(self, "model.encoder.", positive=("backbone_channels", "backbone_blocks", "neck_channels",
-                      "bev_channels", "depth_bins", "bevformer_layers", "bevformer_stride"))  # fmt: skip
+                      "bev_channels", "depth_bins", "bevformer_layers", "bevformer_stride"),
+                      non_negative=("backbone_frozen_stages",))  # fmt: skip
         if self.kind not in ENCODERS:
             raise ValueError(f"encoder.kind must be one of {', '.join(ENCODERS)}, got {self.kind!r}")
         if self.input not in INPUTS:
             raise ValueError(f"encoder.input must be one of {', '.join(INPUTS)}, got {self.input!r}")
+        if self.backbone not in BACKBONES:
+            raise ValueError(f"encoder.backbone must be one of {', '.join(BACKBONES)}, got {self.backbone!r}")
         if self.feature_stride not in (8, 16):
             raise ValueError(f"encoder.feature_stride must be 8 or 16, got {self.feature_stride}")
         if len(self.backbone_channels) != len(self.backbone_blocks):
@@ -203,6 +214,7 @@ class TrainConfig:
     batch_size: int = 8
     lr: float = 2e-4
     weight_decay: float = 0.01
+    backbone_lr_mult: float = 0.1  # a pretrained backbone trains at lr times this
     grad_clip: float = 35.0
     warmup_steps: int = 500
     min_lr_ratio: float = 1e-3
@@ -223,8 +235,8 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         check_numbers(self, "train.", positive=("steps", "batch_size", "lr", "grad_clip", "log_every", "val_every",
-                      "val_samples"), non_negative=("weight_decay", "warmup_steps", "workers", "seed", "patience"),
-                      fractions=("min_lr_ratio",))  # fmt: skip
+                      "val_samples"), fractions=("min_lr_ratio",), non_negative=("weight_decay", "backbone_lr_mult",
+                      "warmup_steps", "workers", "seed", "patience"))  # fmt: skip
         if self.amp not in AMPS:
             raise ValueError(f"train.amp must be 'none', 'bf16' or 'auto', got {self.amp!r}")
 

@@ -101,10 +101,16 @@ def to_training_layout(model: ModuleT, run: RunConfig) -> ModuleT:
     return model
 
 
-def build_optimizer(model: nn.Module, run: RunConfig) -> torch.optim.Optimizer:
-    """AdamW as the released config, fused into one kernel call per step unless train.fused_adamw is False."""
+def build_optimizer(model: InstancePredictionModel, run: RunConfig) -> torch.optim.Optimizer:
+    """AdamW as the released config, fused into one kernel call per step unless train.fused_adamw is False; the
+    pretrained parameters (if any) in a second group at train.backbone_lr_mult times the learning rate."""
     t = run.train
-    return torch.optim.AdamW(model.parameters(), lr=t.lr, weight_decay=t.weight_decay, fused=t.fused_adamw or None)
+    pretrained = {id(p) for p in model.pretrained_parameters()}
+    groups: list[dict[str, Any]] = [{"params": [p for p in model.parameters() if id(p) not in pretrained]}]
+    if pretrained:
+        groups.append({"params": [p for p in model.parameters() if id(p) in pretrained],
+                       "lr": t.lr * t.backbone_lr_mult})  # fmt: skip
+    return torch.optim.AdamW(groups, lr=t.lr, weight_decay=t.weight_decay, fused=t.fused_adamw or None)
 
 
 def compute_losses(

@@ -36,6 +36,11 @@ class InstancePredictionModel(nn.Module):
     def instances(self, out: dict[str, Any], threshold: float = 0.3) -> torch.Tensor:
         raise NotImplementedError
 
+    def pretrained_parameters(self) -> list[nn.Parameter]:
+        """The parameters that start from pretrained weights (those of every submodule whose class says
+        `pretrained = True`, as the ImageNet camera backbone): the run layer trains them at a lower rate."""
+        return [p for m in self.modules() if getattr(m, "pretrained", False) for p in m.parameters()]
+
     def foreground_probability(self, out: dict[str, Any]) -> torch.Tensor:
         """[B, T, H, W] the probability a cell holds a vehicle, before any threshold (for fiptr diagnose)."""
         raise NotImplementedError

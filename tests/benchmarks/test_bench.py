@@ -32,12 +32,14 @@ def test_tiny_suite_runs_every_suites_entries_with_finite_numbers(data, tmp_path
     suite = SUITES["tiny"]
     names = {e.name for e in suite.entries}
     assert {"static", "constant-velocity", "fiptr-cameras", "fiptr-oracle-bev"} <= names
-    ablations = ("predictor", "encoders", "shared", "matching", "branches")
+    ablations = ("predictor", "encoders", "shared", "matching", "branches", "pretrained")
     assert {"dense-oracle-bev", "dense-cameras", "fiptr-bevformer"} <= names
-    # every ablation entry runs, under its own name or as the identical main-suite run
-    same_as_main = ("fada", "multi-frame-mask", "bevdet4d-fada", "bevformer-fada", "none-shared",
-                    "box-and-mask-branch")  # fmt: skip
-    assert len(names) == 18 and all(any(n.endswith(e.name) for n in names) or e.name in same_as_main
+    # every ablation entry runs, under its own name or as an identical run before it (a main-suite run; at `tiny`,
+    # whose auxiliary loss is off, the no-aux entries are their siblings)
+    same_as_before = ("fada", "multi-frame-mask", "bevdet4d-fada", "bevformer-fada", "none-shared",
+                      "box-and-mask-branch", "scratch", "bevformer-scratch", "scratch-no-aux",
+                      "lite0-no-aux")  # fmt: skip
+    assert len(names) == 20 and all(any(n.endswith(e.name) for n in names) or e.name in same_as_before
                                     for s in ablations for e in SUITES[s].entries)  # fmt: skip
     out = tmp_path / "tiny"
     records = run_suite(suite, preset="tiny", out=out, data=data, steps=2, progress=False)

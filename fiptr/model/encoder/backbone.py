@@ -1,7 +1,6 @@
-"""Camera image features for LSS: a ResNet-style backbone (BasicBlocks, strides 4..32) and the FPN_LSS-style neck.
-
-Written here with no pretrained weights: the synthetic renders are far from ImageNet, and the CPU presets are too
-narrow for any released checkpoint anyway.
+"""Camera image features: the backbone (a ResNet-style one trained from scratch, or EfficientNet-Lite0 with
+ImageNet weights: fiptr.model.encoder.efficientnet) and the FPN_LSS-style neck. Both backbones give maps at strides
+4, 8, 16 and 32 and name their widths in `channels`.
 """
 
 from __future__ import annotations
@@ -9,6 +8,10 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from fiptr.config import EncoderConfig
+from fiptr.model.encoder import efficientnet as lite
+from simdata.dataset import IMAGE_MEAN, IMAGE_STD
 
 STRIDES = (4, 8, 16, 32)
 
@@ -47,7 +50,16 @@ class BasicBlock(nn.Module):
         return F.relu(y + self.shortcut(x), inplace=True)
 
 
-class ResNetBackbone(nn.Module):
+class ImageBackbone(nn.Module):
+    """What the camera encoders know of a backbone: forward(images [B, 3, h, w]) -> maps at STRIDES, of widths
+    `channels`; `pretrained` says its weights start from pretraining (the run layer trains those at
+    train.backbone_lr_mult times the learning rate: InstancePredictionModel.pretrained_parameters)."""
+
+    channels: tuple[int, ...]
+    pretrained = False
+
+
+class ResNetBackbone(ImageBackbone):
     """A two-conv stride-4 stem and four stages of BasicBlocks at strides 4, 8, 16, 32.
 
     Args:
@@ -88,6 +100,54 @@ class ResNetBackbone(nn.Module):
             x = stage(x)
             feats.append(x)
         return feats
+
+
+def build_backbone(cfg: EncoderConfig) -> ImageBackbone:
+    """The backbone cfg.backbone names."""
+    if cfg.backbone == "efficientnet-lite0":
+        return PretrainedLite0Backbone(frozen_bn=cfg.backbone_frozen_bn, frozen_stages=cfg.backbone_frozen_stages)
+    return ResNetBackbone(cfg.backbone_channels, cfg.backbone_blocks)
+
+
+class PretrainedLite0Backbone(ImageBackbone):
+    """EfficientNet-Lite0 with its ImageNet weights, for the dataset's images (normalised with ImageNet's mean and
+    std, simdata.dataset), which it rescales to the weights' (x - 127.5) / 128 by one fixed affine map.
+
+    Args:
+        frozen_bn: keep the BatchNorm layers as ImageNet left them (statistics and affine terms), as detection and
+            BEV models fine-tune a pretrained backbone (torchvision's FrozenBatchNorm2d); then each is folded into
+            its convolution's weight and bias, which cost half of the trunk's CPU time as separate layers.
+        frozen_stages: the stem and this many of the first stages keep their ImageNet weights and run without
+            gradient (2: everything at strides 2 and 4, the costliest part of a training step on a CPU).
+        load_weights: False leaves the random init (tests of shapes; a checkpoint's weights replace them anyway).
+
+    forward: images [B, 3, h, w] -> four maps [B, channels[i], ceil(h / s), ceil(w / s)], s = 4, 8, 16, 32.
+    """
+
+    pretrained = True
+    channels = lite.CHANNELS
+    scale: torch.Tensor
+    shift: torch.Tensor
+
+    def __init__(self, *, frozen_bn: bool = True, frozen_stages: int = 0, load_weights: bool = True) -> None:
+        super().__init__()
+        self.trunk = lite.EfficientNetLite0()
+        if load_weights:
+            lite.load_imagenet_weights(self.trunk)
+        if frozen_bn:
+            lite.fold_batchnorm(self.trunk)
+        if not 0 <= frozen_stages <= len(lite.STAGES):
+            raise ValueError(f"encoder.backbone_frozen_stages must lie in 0..{len(lite.STAGES)}, got {frozen_stages}")
+        self.frozen_stages = frozen_stages
+        self.trunk.freeze(frozen_stages)
+        mean, std = torch.tensor(lite.INPUT_MEAN), torch.tensor(lite.INPUT_STD)
+        scale = torch.from_numpy(IMAGE_STD) / std  # pixels = x * IMAGE_STD + IMAGE_MEAN
+        shift = (torch.from_numpy(IMAGE_MEAN) - mean) / std
+        self.register_buffer("scale", scale.view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("shift", shift.view(1, 3, 1, 1), persistent=False)
+
+    def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
+        return self.trunk(images * self.scale + self.shift, frozen_stages=self.frozen_stages)
 
 
 def feature_size(image_hw: tuple[int, int], stride: int) -> tuple[int, int]:

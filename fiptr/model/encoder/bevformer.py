@@ -23,7 +23,7 @@ from torch import Tensor, nn
 
 from fiptr.config import EncoderConfig
 from fiptr.model.attention import DeformableAttention
-from fiptr.model.encoder.backbone import STRIDES, LSSNeck, ResNetBackbone
+from fiptr.model.encoder.backbone import STRIDES, LSSNeck, build_backbone
 from fiptr.model.encoder.temporal import invert_rigid, present_cell_centres, warp_to_present
 from simdata.geometry import BEVGrid
 
@@ -169,8 +169,8 @@ class BEVFormerEncoder(nn.Module):
         grid = dataclasses.replace(grid, resolution_m=grid.resolution_m * s)  # the queries' grid
         self.grid, self.image_hw, self.past_frames = grid, image_hw, past_frames
         self.first_level = STRIDES.index(cfg.feature_stride)
-        self.backbone = ResNetBackbone(cfg.backbone_channels, cfg.backbone_blocks)
-        self.neck = LSSNeck(cfg.backbone_channels[self.first_level :], cfg.neck_channels)
+        self.backbone = build_backbone(cfg)
+        self.neck = LSSNeck(self.backbone.channels[self.first_level :], cfg.neck_channels)
         self.feat_proj = nn.Conv2d(cfg.neck_channels, embed_dim, 1)
         self.bev_queries = nn.Parameter(torch.randn(grid.H * grid.W, embed_dim) * 0.02)
         self.bev_pos = nn.Parameter(torch.randn(grid.H * grid.W, embed_dim) * 0.02)

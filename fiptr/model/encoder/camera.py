@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from fiptr.config import EncoderConfig
-from fiptr.model.encoder.backbone import STRIDES, LSSNeck, ResNetBackbone, feature_size
+from fiptr.model.encoder.backbone import STRIDES, LSSNeck, build_backbone, feature_size
 from fiptr.model.encoder.lss import LSSViewTransformer
 from fiptr.model.encoder.temporal import BEVResidualEncoder, TemporalFusion, warp_to_present
 from simdata.geometry import BEVGrid
@@ -32,8 +32,8 @@ class CameraBEVEncoder(nn.Module):
         self.cfg, self.past_frames = cfg, past_frames
         self.feat_hw = feature_size(image_hw, cfg.feature_stride)
         self.first_level = STRIDES.index(cfg.feature_stride)  # the neck fuses this backbone level and the coarser
-        self.backbone = ResNetBackbone(cfg.backbone_channels, cfg.backbone_blocks)
-        self.neck = LSSNeck(cfg.backbone_channels[self.first_level :], cfg.neck_channels)
+        self.backbone = build_backbone(cfg)
+        self.neck = LSSNeck(self.backbone.channels[self.first_level :], cfg.neck_channels)
         self.view_transformer = LSSViewTransformer(
             in_channels=cfg.neck_channels,
             bev_channels=cfg.bev_channels,

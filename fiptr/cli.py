@@ -4,6 +4,7 @@ failure, a wrong value or a fault met later (fiptr.errors), is a one-line error 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -49,6 +50,16 @@ def int_at_least(lo: int) -> Callable[[str], int]:
 
 
 positive_int, non_negative_int = int_at_least(1), int_at_least(0)
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
 
 
 def device_name(text: str) -> str:
@@ -111,15 +122,30 @@ def cmd_merge(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     return 0
 
 
+def wrote_message(path: Path, asked: Path | None) -> str:
+    """What a command wrote; a video written as a GIF because MP4 could not be encoded says so."""
+    if asked is not None and path.suffix != Path(asked).suffix:
+        return f"no MP4 encoder in this OpenCV: wrote an animated GIF instead, {path}"
+    return f"wrote {path}"
+
+
 def cmd_show(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from simdata.show import show_sample
     from simdata.storage import DatasetError
+    from simdata.video import write_episode_video
 
+    if (args.video is None) == (args.out is None):
+        fail(parser, "give --out PNG (one sample) or --episode N --video OUT.mp4 (a whole episode)")
+    if args.video is not None and args.episode is None:
+        fail(parser, "--video needs --episode N (the episode's index in the manifest)")
     try:
-        path = show_sample(args.dir, args.index, args.out, split=args.split)
+        if args.video is not None:
+            path = write_episode_video(args.dir, args.episode, args.video, fps=args.fps, progress=not args.quiet)
+        else:
+            path = show_sample(args.dir, args.index, args.out, split=args.split)
     except (DatasetError, IndexError) as e:
         fail(parser, str(e))
-    print(f"wrote {path}")
+    print(wrote_message(path, args.video))
     return 0
 
 
@@ -160,10 +186,17 @@ def cmd_eval(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from fiptr.evaluate import evaluate, evaluate_checkpoint, format_scores
     from simdata.storage import write_json_atomic
 
+    if (args.video is None) == (args.out is None):
+        fail(parser, "give --out JSON (scores) or --episode N --video OUT.mp4 (one episode's predictions)")
+    if args.video is not None and args.episode is None:
+        fail(parser, "--video needs --episode N (an episode of --split, by its index in the manifest)")
     ckpt = open_checkpoint(args, parser) if args.checkpoint is not None else None
     ds = open_split(args, parser, ckpt)
     if ckpt is not None:
         check_fits(args, parser, ckpt, ds)
+    if args.video is not None:
+        return write_eval_video(args, parser, ckpt, ds)
+    if ckpt is not None:
         result = evaluate_checkpoint(ckpt, ds, args.out, device=args.device, pictures=args.pictures,
                                      progress=not args.quiet)  # fmt: skip
         print(format_scores(args.checkpoint.parent.name or str(args.checkpoint), result))
@@ -176,6 +209,30 @@ def cmd_eval(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(args.out, result)
     print(format_scores(args.predictor, result))
+    return 0
+
+
+def write_eval_video(args: argparse.Namespace, parser: argparse.ArgumentParser, ckpt: Checkpoint | None,
+                     ds: SimBEVDataset) -> int:  # fmt: skip
+    from fiptr.baselines.reference import build_reference_predictor
+    from fiptr.evaluate import model_predictor, trained_precision
+    from fiptr.prediction_video import write_prediction_video
+    from simdata.storage import DatasetError
+
+    if ckpt is not None:
+        model = ckpt.model(args.device)
+        predict = model_predictor(model, args.device, ckpt.run.model.mask_threshold,
+                                  trained_precision(ckpt, args.device))  # fmt: skip
+        name = f"{ckpt.run.model.kind} ({args.checkpoint.parent.name or args.checkpoint}, step {ckpt.step})"
+    else:
+        predict = build_reference_predictor(args.predictor, grid=ds.grid, dt_s=ds.config.sim.keyframe_s)
+        name = args.predictor
+    try:
+        path = write_prediction_video(predict, ds, args.episode, args.video, name, fps=args.fps,
+                                      progress=not args.quiet)  # fmt: skip
+    except DatasetError as e:
+        fail(parser, str(e))
+    print(wrote_message(path, args.video))
     return 0
 
 
@@ -276,11 +333,15 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
     p.add_argument("shards", type=Path, nargs="*", help="folders the shards were written to (default: --out)")
     p.set_defaults(func=cmd_merge)
 
-    p = subs["show"] = sub.add_parser("show", help="draw one sample: cameras, BEV labels, flow")
+    p = subs["show"] = sub.add_parser("show", help="draw one sample (PNG) or a whole episode (video)")
     p.add_argument("dir", type=Path, help="dataset folder")
     p.add_argument("--index", type=non_negative_int, default=0)
     p.add_argument("--split", choices=("train", "val", "test"), default="train")
-    p.add_argument("--out", type=Path, required=True, help="PNG file to write")
+    p.add_argument("--out", type=Path, help="PNG file to write (one sample: cameras, BEV labels, flow)")
+    p.add_argument("--episode", type=non_negative_int, help="with --video: the episode's index in the manifest")
+    p.add_argument("--video", type=Path, help="MP4 file to write (an animated GIF where MP4 cannot be encoded)")
+    p.add_argument("--fps", type=positive_float, default=1.0, help="video frames per second (keyframes: 2 Hz)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_show)
 
     p = subs["eval"] = sub.add_parser("eval", help="score a checkpoint or a reference predictor (IoU, VPQ near/far)")
@@ -291,7 +352,11 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
     p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:1, ...")
     p.add_argument("--pictures", type=non_negative_int, default=3, help="prediction pictures to write beside --out")
     p.add_argument("--split", choices=("train", "val", "test"), default="test")
-    p.add_argument("--out", type=Path, required=True, help="metrics JSON to write")
+    p.add_argument("--out", type=Path, help="metrics JSON to write")
+    p.add_argument("--episode", type=non_negative_int, help="with --video: an episode of --split (manifest index)")
+    p.add_argument("--video", type=Path, help="MP4 of the episode's predictions beside the ground truth, instead of "
+                   "scores (an animated GIF where MP4 cannot be encoded)")  # fmt: skip
+    p.add_argument("--fps", type=positive_float, default=1.0, help="video frames (windows) per second")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_eval)
 

@@ -40,8 +40,8 @@ class EncoderConfig:
     kind: EncoderKind = "bevdet4d"
     input: Input = "cameras"
     # "resnet-scratch": the ResNet-style backbone below, from random weights; "efficientnet-lite0": ImageNet
-    # weights from pip (fiptr.model.encoder.efficientnet), its BatchNorm layers frozen unless told otherwise, and
-    # its stem and first `backbone_frozen_stages` stages (of 7) not trained
+    # weights from pip (fiptr.model.encoder.efficientnet), its BatchNorm statistics kept unless told otherwise,
+    # and its stem and first `backbone_frozen_stages` stages (of 7) not trained (both fields: Lite0 only)
     backbone: BackboneKind = "resnet-scratch"
     backbone_frozen_bn: bool = True
     backbone_frozen_stages: int = 0
@@ -70,6 +70,8 @@ class EncoderConfig:
             raise ValueError(f"encoder.input must be one of {', '.join(INPUTS)}, got {self.input!r}")
         if self.backbone not in BACKBONES:
             raise ValueError(f"encoder.backbone must be one of {', '.join(BACKBONES)}, got {self.backbone!r}")
+        if self.backbone_frozen_stages > 7:  # EfficientNet-Lite0's stages (efficientnet.STAGES)
+            raise ValueError(f"encoder.backbone_frozen_stages must lie in 0..7, got {self.backbone_frozen_stages}")
         if self.feature_stride not in (8, 16):
             raise ValueError(f"encoder.feature_stride must be 8 or 16, got {self.feature_stride}")
         if len(self.backbone_channels) != len(self.backbone_blocks):

@@ -137,8 +137,12 @@ def sync_batchnorm(module: nn.Module, device: torch.device) -> nn.Module:
         if isinstance(child, nn.BatchNorm2d) and not isinstance(child, CPUSyncBatchNorm):
             synced = CPUSyncBatchNorm(child.num_features, child.eps, child.momentum, child.affine,
                                       child.track_running_stats)  # fmt: skip
-            synced.load_state_dict(child.state_dict())
-            synced.to(device)
+            # The same Parameter and buffer objects, as torch's convert_sync_batchnorm keeps them: the optimizer,
+            # built before this, must go on updating the affine terms the model uses.
+            synced.weight, synced.bias = child.weight, child.bias
+            synced.running_mean, synced.running_var = child.running_mean, child.running_var
+            synced.num_batches_tracked = child.num_batches_tracked
+            synced.train(child.training)
             setattr(module, name, synced)
         else:
             sync_batchnorm(child, device)

@@ -146,18 +146,32 @@ def trained_precision(ckpt: Checkpoint, device: str) -> bool:
     return ckpt.bf16 if ckpt.bf16 is not None else uses_bf16(ckpt.run.train.amp, device)
 
 
-@torch.no_grad()
+def model_predictor(model: InstancePredictionModel, device: str, threshold: float,
+                    amp: bool = False) -> Callable[[dict[str, Any]], np.ndarray]:  # fmt: skip
+    """predict(sample) -> instance ids [T, H, W] of one unbatched sample, as `evaluate` takes it."""
+    model.eval()
+
+    @torch.no_grad()
+    def predict(sample: dict[str, Any]) -> np.ndarray:
+        batch = to_device(collate([sample]), device)
+        with torch.autocast(torch.device(device).type, dtype=torch.bfloat16, enabled=amp):
+            out = model(batch)
+        return model.instances(out, threshold)[0].cpu().numpy()
+
+    return predict
+
+
 def draw_predictions(model: InstancePredictionModel, dataset: Any, out: Path, count: int, device: str,
                      threshold: float) -> None:  # fmt: skip
     """PNGs beside `out` of `count` evenly spaced samples: ground truth above prediction, t = 0..4 across."""
     from fiptr.pictures import prediction_strip
     from simdata.show import write_png
 
+    predict = model_predictor(model, device, threshold)
     for k in range(count):
         i = k * len(dataset) // max(count, 1)
-        batch = to_device(collate([dataset[i]]), device)
-        pred = model.instances(model(batch), threshold)[0].cpu().numpy()
-        strip = prediction_strip(batch["instance"][0].cpu().numpy(), pred, batch["drivable"][0].cpu().numpy())
+        sample = dataset[i]
+        strip = prediction_strip(sample["instance"].numpy(), predict(sample), sample["drivable"].numpy())
         write_png(out.with_name(f"{out.stem}_sample{i}.png"), strip)
 
 

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from simdata.cameras import CAMERA_NAMES
-from simdata.geometry import YAW, BEVGrid, box_corners
+from simdata.geometry import VX, VY, YAW, BEVGrid, box_corners
 from simdata.storage import write_bytes_atomic
 
 BACKGROUND = np.array([28, 28, 32], dtype=np.uint8)
@@ -42,10 +42,13 @@ def _to_display(grid: BEVGrid, xy: np.ndarray, scale: float) -> np.ndarray:
     return np.stack([u, v], axis=-1)
 
 
-def draw_instances(sample: dict[str, Any], grid: BEVGrid, size_px: int = 400) -> np.ndarray:
-    """Drivable area, future instances (t = T..1) faded, the present instances on top; [size, size, 3] RGB."""
+def draw_instances(sample: dict[str, Any], grid: BEVGrid, size_px: int = 400,
+                   colours: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+    """Drivable area, future instances (t = T..1) faded, the present instances on top, boxes with velocity
+    arrows; [size, size, 3] RGB. `colours` [N + 1, 3] colours instance id i (default: well-spread hues by id)."""
     inst = np.asarray(sample["instance"])  # (T, H, W)
-    colours = id_colours(int(inst.max()) if inst.size else 0)
+    if colours is None:
+        colours = id_colours(int(inst.max()) if inst.size else 0)
     img = np.where(np.asarray(sample["drivable"])[..., None], DRIVABLE, BACKGROUND).astype(np.float32)
     T = len(inst)
     for t in range(T - 1, -1, -1):
@@ -55,7 +58,7 @@ def draw_instances(sample: dict[str, Any], grid: BEVGrid, size_px: int = 400) ->
     scale = size_px / max(grid.H, grid.W)
     out = cv2.resize(forward_up(img.astype(np.uint8)), None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
     _draw_boxes(out, sample, grid, scale)
-    _label(out, f"instances t=0 (solid), t=1..{T - 1} (faded)")
+    _label(out, f"instances t=0 (solid), t=1..{T - 1} (faded)" if T > 1 else "instances, velocity (1 s)")
     return out
 
 
@@ -98,6 +101,10 @@ def _draw_boxes(img: np.ndarray, sample: dict[str, Any], grid: BEVGrid, scale: f
         nose = box[:2] + 0.5 * box[3] * np.array([np.cos(box[YAW]), np.sin(box[YAW])])
         a, b = _to_display(grid, np.stack([box[:2], nose]), scale)
         cv2.line(img, tuple(int(v) for v in a), tuple(int(v) for v in b), (255, 255, 255), 1, cv2.LINE_AA)
+        if np.isfinite(box[[VX, VY]]).all() and np.hypot(box[VX], box[VY]) > 0.5:  # where it is in 1 s
+            a, b = _to_display(grid, np.stack([box[:2], box[:2] + box[[VX, VY]]]), scale)
+            cv2.arrowedLine(img, tuple(int(v) for v in a), tuple(int(v) for v in b), (255, 220, 0), 1, cv2.LINE_AA,
+                            tipLength=0.25)  # fmt: skip
     ego = np.round(_to_display(grid, np.array([[2.3, 1.0], [-2.3, 1.0], [-2.3, -1.0], [2.3, -1.0]]), scale))
     cv2.fillConvexPoly(img, ego.astype(np.int32), (255, 255, 0), cv2.LINE_AA)
 
@@ -119,12 +126,13 @@ def camera_mosaic(images: np.ndarray, width_px: int) -> np.ndarray:
     return np.vstack([np.hstack(views[:3]), np.hstack(views[3:])])
 
 
-def sample_picture(images: np.ndarray | None, sample: dict[str, Any], grid: BEVGrid, title: str = "") -> np.ndarray:
+def sample_picture(images: np.ndarray | None, sample: dict[str, Any], grid: BEVGrid, title: str = "",
+                   colours: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
     """The whole picture: cameras on top (when given), the two BEV panels below; [*, *, 3] RGB uint8."""
     size = 400
     bev = np.hstack(
         [
-            draw_instances(sample, grid, size),
+            draw_instances(sample, grid, size, colours),
             np.full((size, 4, 3), 255, np.uint8),
             draw_flow(sample, grid, size),
         ]

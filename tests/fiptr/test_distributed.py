@@ -88,3 +88,19 @@ def test_two_gloo_processes_train_like_one_with_the_same_global_batch(data, tmp_
     a = torch.load(tmp_path / "one" / "checkpoint.pt", weights_only=True)
     b = torch.load(tmp_path / "two" / "checkpoint.pt", weights_only=True)
     assert b["world_size"] == 2 and a["model"].keys() == b["model"].keys()  # plain keys, no DDP "module." prefix
+
+
+def test_synchronised_batchnorm_keeps_the_parameters_the_optimizer_holds():
+    from fiptr.distributed import CPUSyncBatchNorm, sync_batchnorm
+
+    model = torch.nn.Sequential(torch.nn.Conv2d(3, 4, 3), torch.nn.BatchNorm2d(4), torch.nn.BatchNorm2d(4))
+    model[2].eval()  # a frozen one stays frozen
+    before = [id(p) for p in model.parameters()]
+    optimizer = torch.optim.SGD(model.parameters(), lr=0.1)  # built before the swap, as fiptr.train does
+    model[1].running_mean.fill_(0.5)
+    sync_batchnorm(model, torch.device("cpu"))
+    assert isinstance(model[1], CPUSyncBatchNorm) and [id(p) for p in model.parameters()] == before
+    assert model[1].running_mean.eq(0.5).all() and model[1].training and not model[2].training
+    model(torch.randn(2, 3, 5, 5)).square().mean().backward()  # one process: no all_reduce
+    optimizer.step()
+    assert not torch.equal(model[1].weight, torch.ones(4))  # the optimizer moved what the model uses

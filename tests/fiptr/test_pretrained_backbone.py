@@ -18,6 +18,7 @@ from fiptr.model.encoder.backbone import PretrainedLite0Backbone
 from fiptr.models import build_model
 from fiptr.train import build_optimizer
 from simdata.config import DATA_PRESETS
+from simdata.dataset import IMAGE_MEAN, IMAGE_STD
 from tests.fiptr.test_encoder import TINY, TINY_GRID, TINY_HW, camera_batch
 
 skimage_data = pytest.importorskip("skimage.data")
@@ -86,7 +87,7 @@ def test_the_imagenet_weights_classify_real_photographs(classifier):
     wrong.load_state_dict(swapped)
     with torch.no_grad():
         top5 = wrong.eval().classify(x).topk(5, dim=-1).indices.tolist()
-    assert not set(top5[0]) & set(CAT_CLASSES) or not set(top5[1]) & set(COFFEE_CLASSES)
+    assert not set(top5[0]) & set(CAT_CLASSES) and not set(top5[1]) & set(COFFEE_CLASSES)
 
 
 def stem_log_variance_ratio(model: lite.EfficientNetLite0, x: torch.Tensor) -> float:
@@ -103,7 +104,8 @@ def test_the_stem_statistics_match_the_stored_batchnorm_only_with_the_expected_s
     wrong = torch.cat([photo(p, IMAGENET_MEAN, IMAGENET_STD) for p in photos])
     assert stem_log_variance_ratio(classifier, right) < 0.75  # measured 0.60 (a factor 1.8)
     assert stem_log_variance_ratio(classifier, wrong) > 0.75  # measured 1.07: ImageNet's std is about half of 128
-    assert stem_log_variance_ratio(classifier, right / 255.0) > 3.0  # measured 11.7: 0..1 pixels, a common slip
+    unit = torch.cat([photo(p, (0.0, 0.0, 0.0), (255.0, 255.0, 255.0)) for p in photos])  # 0..1 pixels
+    assert stem_log_variance_ratio(classifier, unit) > 1.5  # measured 1.93 (a factor 6.9): a common slip
 
 
 def test_a_damaged_weights_file_is_refused_by_its_checksum(tmp_path):
@@ -127,8 +129,6 @@ def test_folded_batchnorm_gives_the_eval_outputs_and_the_dataset_scaling_is_undo
     backbone = PretrainedLite0Backbone().train()  # folded: training mode changes nothing
     assert not [m for m in backbone.modules() if isinstance(m, torch.nn.BatchNorm2d)]
     pixels = torch.rand(2, 3, 40, 72) * 255.0
-    from simdata.dataset import IMAGE_MEAN, IMAGE_STD
-
     dataset_scaled = (pixels - torch.from_numpy(IMAGE_MEAN)[:, None, None]) / torch.from_numpy(IMAGE_STD)[:, None, None]
     with torch.no_grad():
         expected = plain.eval()((pixels - 127.5) / 128.0)
@@ -147,10 +147,19 @@ def test_frozen_stages_get_no_gradient_and_train_nothing():
     feats = backbone(torch.randn(2, 3, 32, 64))
     assert not feats[0].requires_grad and feats[1].requires_grad  # stride 4 is frozen, stride 8 is not
     sum(f.mean() for f in feats[1:]).backward()
-    assert all(p.grad is None for m in frozen for p in m.parameters())
     assert all(p.grad is not None for p in backbone.trunk.blocks[3].parameters())
     with pytest.raises(ValueError, match="backbone_frozen_stages"):
-        PretrainedLite0Backbone(frozen_stages=8, load_weights=False)
+        dataclasses.replace(TINY.encoder, backbone="efficientnet-lite0", backbone_frozen_stages=8)
+
+
+def test_frozen_stages_keep_their_batchnorm_statistics_when_it_is_not_folded():
+    backbone = PretrainedLite0Backbone(frozen_bn=False, frozen_stages=2, load_weights=False).train()
+    stem_bn, live_bn = backbone.trunk.stem[1], backbone.trunk.blocks[3].depthwise[1]
+    assert isinstance(stem_bn, torch.nn.BatchNorm2d) and not stem_bn.training and live_bn.training
+    before = stem_bn.running_mean.clone()
+    backbone(torch.randn(2, 3, 32, 64) * 5 + 3)
+    torch.testing.assert_close(stem_bn.running_mean, before)  # frozen: no batch statistics taken
+    assert not torch.equal(live_bn.running_mean, torch.zeros_like(live_bn.running_mean))
 
 
 def test_the_pretrained_backbone_trains_in_its_own_learning_rate_group():

@@ -135,6 +135,12 @@ def test_cli_train_and_eval_a_checkpoint(data, tmp_path, capsys):
     result = json.loads((out / "eval.json").read_text())
     assert set(result["per_frame"]) == {"0", "1", "2", "3", "4"} and result["samples"] > 0
     assert (out / "eval_sample0.png").exists()
+    from simdata.storage import read_manifest  # a video of a test episode's predictions, from the checkpoint
+
+    episode = next(r["index"] for r in read_manifest(data)["episodes"] if r["split"] == "test")
+    assert main(["eval", "--data", str(data), "--checkpoint", str(out / "checkpoint.pt"), "--episode", str(episode),
+                 "--video", str(out / "test.mp4"), "--quiet"]) == 0  # fmt: skip
+    assert f"wrote {out / 'test.mp4'}" in capsys.readouterr().out and (out / "test.mp4").stat().st_size > 0
 
 
 def test_a_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(data, tmp_path, monkeypatch):

@@ -1,8 +1,9 @@
 """Temporal BEV encoder (paper §3.1): T_in frames of inputs -> the present-frame BEV feature F0 [B, C, H, W].
 
-Two inputs: "cameras" (kind "bevdet4d": ResNet + LSS + ego-motion aligned fusion; kind "bevformer": BEV queries
-with spatial cross-attention and temporal self-attention) and "oracle-bev" (ground-truth past occupancy, the
-perfect-perception track, whatever the kind). build_encoder picks one from the config.
+Two inputs: "cameras" (a backbone, ResNet-style from scratch or EfficientNet-Lite0 from ImageNet, then kind
+"bevdet4d": LSS + ego-motion aligned fusion; kind "bevformer": BEV queries with spatial cross-attention and
+temporal self-attention) and "oracle-bev" (ground-truth past occupancy, the perfect-perception track, whatever
+the kind). build_encoder picks one from the config.
 """
 
 from __future__ import annotations

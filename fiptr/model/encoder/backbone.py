@@ -114,11 +114,12 @@ class PretrainedLite0Backbone(ImageBackbone):
     std, simdata.dataset), which it rescales to the weights' (x - 127.5) / 128 by one fixed affine map.
 
     Args:
-        frozen_bn: keep the BatchNorm layers as ImageNet left them (statistics and affine terms), as detection and
-            BEV models fine-tune a pretrained backbone (torchvision's FrozenBatchNorm2d); then each is folded into
-            its convolution's weight and bias, which cost half of the trunk's CPU time as separate layers.
+        frozen_bn: keep ImageNet's BatchNorm statistics (as detection and BEV models fine-tune a pretrained
+            backbone: mmdet's norm_eval), folded into each convolution's weight and a new bias, which then train
+            in that folded form (as separate layers they cost half of the trunk's CPU time).
         frozen_stages: the stem and this many of the first stages keep their ImageNet weights and run without
-            gradient (2: everything at strides 2 and 4, the costliest part of a training step on a CPU).
+            gradient, their BatchNorm (if not folded) in eval mode (2: everything at strides 2 and 4, the
+            costliest part of a training step on a CPU).
         load_weights: False leaves the random init (tests of shapes; a checkpoint's weights replace them anyway).
 
     forward: images [B, 3, h, w] -> four maps [B, channels[i], ceil(h / s), ceil(w / s)], s = 4, 8, 16, 32.
@@ -136,22 +137,26 @@ class PretrainedLite0Backbone(ImageBackbone):
             lite.load_imagenet_weights(self.trunk)
         if frozen_bn:
             lite.fold_batchnorm(self.trunk)
-        if not 0 <= frozen_stages <= len(lite.STAGES):
-            raise ValueError(f"encoder.backbone_frozen_stages must lie in 0..{len(lite.STAGES)}, got {frozen_stages}")
         self.frozen_stages = frozen_stages
-        self.trunk.freeze(frozen_stages)
+        self.frozen = self.trunk.freeze(frozen_stages)
         mean, std = torch.tensor(lite.INPUT_MEAN), torch.tensor(lite.INPUT_STD)
         scale = torch.from_numpy(IMAGE_STD) / std  # pixels = x * IMAGE_STD + IMAGE_MEAN
         shift = (torch.from_numpy(IMAGE_MEAN) - mean) / std
         self.register_buffer("scale", scale.view(1, 3, 1, 1), persistent=False)
         self.register_buffer("shift", shift.view(1, 3, 1, 1), persistent=False)
 
+    def train(self, mode: bool = True) -> PretrainedLite0Backbone:
+        super().train(mode)
+        for module in self.frozen:  # batch statistics would change what "frozen" computes
+            module.eval()
+        return self
+
     def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
         return self.trunk(images * self.scale + self.shift, frozen_stages=self.frozen_stages)
 
 
 def feature_size(image_hw: tuple[int, int], stride: int) -> tuple[int, int]:
-    """(h, w) of the backbone map at `stride`: every stride-2 conv3x3 (padding 1) gives ceil(size / 2)."""
+    """(h, w) of the backbone map at `stride`: each stride-2 conv of either backbone gives ceil(size / 2)."""
     h, w = image_hw
     return -(-h // stride), -(-w // stride)
 

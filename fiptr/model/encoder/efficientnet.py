@@ -6,7 +6,8 @@ Apache-2.0, a dependency of this project) as `efficientnet-lite0-57934424.pth`, 
 key names, converted from the TF checkpoint. Two conventions of that checkpoint matter and are kept here:
 - TF "SAME" padding: a stride-2 conv pads (total // 2) before and the rest after, so on even sizes it pads only
   the bottom and right, where PyTorch's symmetric padding would shift every feature by half an input pixel;
-- input scaling (x - 127.5) / 128 on 0..255 RGB, not ImageNet's mean and std (`INPUT_MEAN`, `INPUT_STD`).
+- input scaling (x - 127) / 128 on 0..255 RGB, not ImageNet's mean and std. Here 127.5 (`INPUT_MEAN`): the
+  half-level difference moves the cat photograph's top-1 probability from 0.393 to 0.392.
 """
 
 from __future__ import annotations
@@ -125,11 +126,14 @@ class EfficientNetLite0(nn.Module):
                 feats.append(x)
         return feats
 
-    def freeze(self, stages: int) -> None:
-        """No gradient for the stem and the first `stages` stages (0: none), as forward(frozen_stages=stages)."""
+    def freeze(self, stages: int) -> list[nn.Module]:
+        """No gradient for the stem and the first `stages` stages (0: none), as forward(frozen_stages=stages);
+        returns those modules."""
         frozen_blocks = sum(stage[0] for stage in STAGES[:stages])
-        for module in [self.stem, *self.blocks[:frozen_blocks]] if stages > 0 else []:
+        frozen = [self.stem, *self.blocks[:frozen_blocks]] if stages > 0 else []
+        for module in frozen:
             module.requires_grad_(False)
+        return frozen
 
     def classify(self, images: torch.Tensor) -> torch.Tensor:
         """ImageNet logits [B, 1000] (built with classifier=True)."""

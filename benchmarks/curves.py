@@ -70,6 +70,20 @@ def curves_picture(curves: dict[str, dict[str, Any]]) -> np.ndarray:
     return np.vstack(rows)
 
 
+def write_curves(curves: dict[str, dict[str, Any]], stem: Path) -> list[Path]:
+    """stem.png, and stem.svg where matplotlib is installed (benchmarks.figures); the files written."""
+    from benchmarks import figures
+
+    if figures.have_matplotlib():
+        smoothed = {}
+        for name, c in curves.items():
+            steps = [r["step"] for r in c["train"]][:: max(len(c["train"]) // 200, 1)]
+            smoothed[name] = (steps, smoothed_loss(c["train"], steps))
+        return figures.save(figures.learning_figure(curves, smoothed, SMOOTH_STEPS), stem)
+    write_png(stem.with_suffix(".png"), curves_picture(curves))
+    return [stem.with_suffix(".png")]
+
+
 def curves_table(curves: dict[str, dict[str, Any]]) -> str:
     out = []
     for name, c in curves.items():
@@ -100,9 +114,9 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"no metrics.jsonl in {', '.join(missing)}")
     curves = {run.name: read_curve(run) for run in args.runs}
     args.out.mkdir(parents=True, exist_ok=True)
-    write_png(args.out / "curves.png", curves_picture(curves))
+    pictures = write_curves(curves, args.out / "curves")
     write_text_atomic(args.out / "CURVES.md", "# Learning curves\n\n" + curves_table(curves))
-    print(f"wrote {args.out / 'curves.png'} and {args.out / 'CURVES.md'}")
+    print(f"wrote {', '.join(map(str, pictures))} and {args.out / 'CURVES.md'}")
     return 0
 
 

@@ -1,10 +1,12 @@
 """A suite's pictures: IoU and VPQ against the prediction horizon (DIR/horizon.png, from the records), and
 FipTR against the dense baseline and the ground truth on the same test samples (DIR/qualitative_TRACK.png,
-from the seed-0 checkpoints, where both were trained here).
+from the seed-0 checkpoints, where both were trained here); or a run's learning curves.
 
     python -m benchmarks.plots DIR --data data/small [--samples 3]
+    python -m benchmarks.plots RUN        # a fiptr train folder: RUN/curves.png (and .svg)
 
-Drawn with OpenCV, which the project has anyway.
+The charts are drawn with matplotlib, PNG and SVG, where the `plots` extra is installed (benchmarks.figures),
+else with OpenCV, which the project has anyway.
 """
 
 from __future__ import annotations
@@ -74,9 +76,15 @@ def horizon_plot(curves: dict[str, dict[str, list[float]]], dt_s: float = 0.5, s
 
 
 def write_horizon_plot(out: Path, records: Sequence[Mapping[str, Any]]) -> Path | None:
+    """out/horizon.png, and out/horizon.svg where matplotlib is installed (benchmarks.figures); None if no
+    record has per-frame metrics."""
+    from benchmarks import figures
+
     curves = horizon_curves(records)
     if not curves:
         return None
+    if figures.have_matplotlib():
+        return figures.save(figures.horizon_figure(curves, PANELS), out / "horizon")[0]
     write_png(out / "horizon.png", horizon_plot(curves))
     return out / "horizon.png"
 
@@ -131,11 +139,19 @@ def write_qualitative(out: Path, data: Path, samples: int = 3, device: str = "cp
 def main(argv: list[str] | None = None) -> int:
     import json
 
+    from benchmarks.curves import read_curve, write_curves
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("dir", type=Path, help="a suite's --out folder")
+    parser.add_argument("dir", type=Path, help="a suite's --out folder, or a fiptr train folder (learning curves)")
     parser.add_argument("--data", type=Path, help="the dataset, for the qualitative pictures")
     parser.add_argument("--samples", type=int, default=3)
     args = parser.parse_args(argv)
+    if (args.dir / "metrics.jsonl").is_file():
+        for picture in write_curves({args.dir.resolve().name: read_curve(args.dir)}, args.dir / "curves"):
+            print(f"wrote {picture}")
+        return 0
+    if not (args.dir / "results.json").is_file():
+        parser.error(f"{args.dir}: neither a suite folder (results.json) nor a run folder (metrics.jsonl)")
     records = json.loads((args.dir / "results.json").read_text())["records"]
     for path in [write_horizon_plot(args.dir, records)] + (write_qualitative(args.dir, args.data, args.samples)
                                                           if args.data else []):  # fmt: skip

@@ -290,8 +290,16 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         fail(parser, str(e))
     if (args.out / CHECKPOINT).exists() and not args.resume:
         fail(parser, f"--out {args.out}: holds a run ({CHECKPOINT}); pass --resume to continue it or choose another")
+    if args.tensorboard:
+        from fiptr.metrics_log import require_tensorboard
+
+        try:
+            require_tensorboard()
+        except ImportError as e:
+            fail(parser, str(e))
     try:
-        result = train(run, args.data, args.out, device=args.device, resume=args.resume, progress=not args.quiet)
+        result = train(run, args.data, args.out, device=args.device, resume=args.resume, progress=not args.quiet,
+                       tensorboard=args.tensorboard)  # fmt: skip
     except ValueError as e:
         fail(parser, str(e))
     if result:  # empty on the ranks other than 0 under torchrun
@@ -386,6 +394,7 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
                    help="the whole run config as JSON (what fiptr-bench writes for a run), instead of "
                    "--preset/--input/--encoder/--steps")  # fmt: skip
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.add_argument("--tensorboard", action="store_true", help="also log to --out/tensorboard (needs tensorboard)")
     p.add_argument(
         "--set",
         action="append",

@@ -28,10 +28,12 @@ from tqdm import tqdm
 from fiptr import distributed
 from fiptr.checkpoint import CHECKPOINT, check_resumable, load_checkpoint, save_checkpoint
 from fiptr.config import RunConfig
-from fiptr.evaluate import evaluate_model
+from fiptr.evaluate import evaluate_model, model_predictor
+from fiptr.metrics_log import MetricsLog, tensorboard_writer
 from fiptr.model import MODEL_REVISION
 from fiptr.model.family import Criterion, InstancePredictionModel, ModelFamily
 from fiptr.models import family_of
+from fiptr.pictures import prediction_strip
 from fiptr.precision import uses_bf16
 from simdata.config import DatasetConfig, to_dict
 from simdata.dataset import SimBEVDataset, collate, to_device
@@ -145,9 +147,11 @@ def _to_float(v: Any) -> Any:
 
 
 def train(run: RunConfig, data_dir: Path, out_dir: Path, *, device: str = "cpu", resume: bool = False,
-          progress: bool = True, family: ModelFamily | None = None) -> dict[str, Any]:  # fmt: skip
+          progress: bool = True, family: ModelFamily | None = None,
+          tensorboard: bool = False) -> dict[str, Any]:  # fmt: skip
     """Train the model of `family` (default: the one run.model.kind names) on `data_dir`'s train split into
-    `out_dir`; return the last validation metrics.
+    `out_dir`; return the last validation metrics. `tensorboard` mirrors metrics.jsonl into out_dir/tensorboard
+    (fiptr.metrics_log).
 
     Launched by torchrun, every rank calls this; see the module docstring.
     """
@@ -156,7 +160,7 @@ def train(run: RunConfig, data_dir: Path, out_dir: Path, *, device: str = "cpu",
     try:
         with folder_lock(out_dir) if ctx.is_main else contextlib.nullcontext():  # one job per run folder
             return _train(run, Path(data_dir), Path(out_dir), ctx, family, resume=resume,
-                          progress=progress and ctx.is_main)  # fmt: skip
+                          progress=progress and ctx.is_main, tensorboard=tensorboard)  # fmt: skip
     except OSError as e:  # a write cut short (a full disk) often names no file: name the run's folder
         if e.filename is None:
             raise OSError(e.errno, e.strerror or str(e), str(out_dir)) from e
@@ -166,7 +170,7 @@ def train(run: RunConfig, data_dir: Path, out_dir: Path, *, device: str = "cpu",
 
 
 def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Context, family: ModelFamily, *,
-           resume: bool, progress: bool) -> dict[str, Any]:  # fmt: skip
+           resume: bool, progress: bool, tensorboard: bool) -> dict[str, Any]:  # fmt: skip
     if ctx.is_main:
         out_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(run.train.seed)  # the only global generator in use: data draws have their own seeds
@@ -211,7 +215,8 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
         sampler=sampler, persistent_workers=run.train.workers > 0,
         generator=torch.Generator().manual_seed(run.train.seed),  # its own: iter() would draw from the global RNG
     )  # fmt: skip
-    log = open(out_dir / METRICS, "a") if ctx.is_main else None
+    writer = tensorboard_writer(out_dir, step) if tensorboard and ctx.is_main else None
+    log = MetricsLog(out_dir / METRICS, writer) if ctx.is_main else None
     bar = tqdm(total=run.train.steps, initial=step, desc="train", unit="step", disable=not progress, dynamic_ncols=True)
     trained.train()
     start, seen = time.perf_counter(), 0
@@ -244,8 +249,7 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
             record = {"step": step, "loss": total.item(), **{k: v.item() for k, v in terms.items()},
                       "grad_norm": float(grad_norm), "lr": scheduler.get_last_lr()[0],
                       "samples_per_s": seen / elapsed, "elapsed_s": elapsed}  # fmt: skip
-            log.write(json.dumps(record) + "\n")
-            log.flush()
+            log.write(record)
         if step % run.train.val_every == 0 or step == run.train.steps:
             plateau = torch.zeros(())
             if ctx.is_main and log is not None:
@@ -257,8 +261,7 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
             ctx.barrier()  # the other ranks wait for rank 0's validation and checkpoint
             if float(ctx.mean(plateau)) > 0:  # rank 0's decision, seen by every rank
                 if log is not None:
-                    log.write(json.dumps({"step": step, "stopped": "plateau", "best": best}) + "\n")
-                    log.flush()
+                    log.write({"step": step, "stopped": "plateau", "best": best})
                 break
     bar.close()
     if log is not None:
@@ -268,7 +271,7 @@ def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Conte
 
 def validate_and_save(model: InstancePredictionModel, val: SimBEVDataset, run: RunConfig, step: int,
                       optimizer: torch.optim.Optimizer, scheduler: torch.optim.lr_scheduler.LRScheduler,
-                      data_cfg: DatasetConfig, ctx: distributed.Context, ckpt_path: Path, log: Any,
+                      data_cfg: DatasetConfig, ctx: distributed.Context, ckpt_path: Path, log: MetricsLog,
                       amp: bool, criterion: Criterion, best: dict[str, Any]) -> dict[str, Any]:  # fmt: skip
     """Validation IoU/VPQ and losses (all of val at the last step) into metrics.jsonl, `best` updated, then the
     checkpoint (rank 0)."""
@@ -283,8 +286,12 @@ def validate_and_save(model: InstancePredictionModel, val: SimBEVDataset, run: R
     score = (result["vpq_near"] + result["vpq_far"]) / 2
     if score > best["score"]:
         best.update(step=step, score=score)
-    log.write(json.dumps({"step": step, "split": "val", **_scores(result), **result["losses"]}) + "\n")
-    log.flush()
+    log.write({"step": step, "split": "val", **_scores(result), **result["losses"]})
+    if log.writer is not None:  # what the model predicts on the first validation sample, for TensorBoard
+        sample = val[0]
+        pred = model_predictor(model, str(ctx.device), run.model.mask_threshold, amp)(sample)
+        log.picture("val/prediction", prediction_strip(sample["instance"].numpy(), pred, sample["drivable"].numpy()),
+                    step)  # fmt: skip
     state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
              "step": step, "config": to_dict(run), "data_config": to_dict(data_cfg), "world_size": ctx.world_size,
              "rng": {"torch": torch.get_rng_state()}, "best": dict(best), "model_revision": MODEL_REVISION,

@@ -301,3 +301,38 @@ def test_auto_precision_is_decided_once_and_kept_by_a_resumed_run(data, tmp_path
     assert seen == [True, True] and load_checkpoint(tmp_path / "r" / "checkpoint.pt").bf16 is True
     train(run, data, tmp_path / "fresh", progress=False)  # a new run on this machine decides anew
     assert load_checkpoint(tmp_path / "fresh" / "checkpoint.pt").bf16 is False
+
+
+def test_tensorboard_mirrors_metrics_jsonl_with_a_prediction_picture_per_validation(data, tmp_path):
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    out = tmp_path / "tb"
+    train(run_cfg(steps=4, val_every=2), data, out, progress=False, tensorboard=True)
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    events = EventAccumulator(str(out / "tensorboard"), size_guidance={"images": 0})
+    events.Reload()
+    loss = [(e.step, e.value) for e in events.Scalars("train/loss")]
+    assert loss == [(r["step"], pytest.approx(r["loss"])) for r in rows if "grad_norm" in r]
+    vpq = [(e.step, e.value) for e in events.Scalars("val/vpq_near")]
+    assert vpq == [(r["step"], pytest.approx(r["vpq_near"])) for r in rows if r.get("split") == "val"]
+    assert {"train/lr", "train/samples_per_s", "val/loss"} <= set(events.Tags()["scalars"])
+    assert [e.step for e in events.Images("val/prediction")] == [2, 4]
+
+
+def test_tensorboard_without_the_package_is_a_one_line_error(data, tmp_path, capsys, monkeypatch):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_tensorboard(name, *args, **kwargs):
+        if name.startswith("torch.utils.tensorboard"):
+            raise ImportError("No module named 'tensorboard'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_tensorboard)
+    with pytest.raises(SystemExit) as e:
+        main(["train", "--data", str(data), "--out", str(tmp_path / "r"), "--preset", "tiny", "--tensorboard"])
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and "pip install tensorboard" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "r").exists()

@@ -1,0 +1,100 @@
+"""The suites' charts for a paper, drawn with matplotlib and saved as PNG and SVG: the `plots` extra
+(`pip install -e ".[plots]"`). Where matplotlib is absent, benchmarks.plots and benchmarks.curves keep their
+OpenCV drawings (PNG only), so nothing else needs it.
+
+The SVGs are byte-for-byte reproducible (no date, fixed element ids) and keep their text as text.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import io
+import math
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from simdata.storage import write_bytes_atomic
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+STYLE: dict[str, Any] = {"svg.fonttype": "none", "svg.hashsalt": "fiptr", "font.size": 9, "axes.spines.top": False,
+         "axes.spines.right": False, "axes.grid": True, "grid.alpha": 0.3}  # fmt: skip
+
+
+def have_matplotlib() -> bool:
+    return importlib.util.find_spec("matplotlib") is not None
+
+
+@contextmanager
+def style() -> Iterator[None]:
+    import matplotlib
+
+    with matplotlib.rc_context():
+        for key, value in STYLE.items():  # one by one: matplotlib's stubs type the keys as a Literal
+            matplotlib.rcParams[key] = value  # type: ignore[index]
+        yield
+
+
+def save(fig: Figure, stem: Path) -> list[Path]:
+    """stem.png (150 dpi) and stem.svg, each written whole or not at all."""
+    written = []
+    for suffix, extra in (
+        (".png", {"dpi": 150, "metadata": {"Software": None}}),
+        (".svg", {"metadata": {"Date": None}}),
+    ):
+        buf = io.BytesIO()
+        with style():
+            fig.savefig(buf, format=suffix[1:], bbox_inches="tight", **extra)
+        path = stem.with_suffix(suffix)
+        write_bytes_atomic(path, buf.getvalue())
+        written.append(path)
+    return written
+
+
+def horizon_figure(curves: dict[str, dict[str, list[float]]], panels: tuple[tuple[str, str], ...],
+                   dt_s: float = 0.5) -> Figure:  # fmt: skip
+    """One panel per metric (value in percent against seconds ahead), one line per entry, the legend below."""
+    from matplotlib.figure import Figure
+
+    with style():
+        fig = Figure(figsize=(2.6 * len(panels), 2.9))
+        axes = fig.subplots(1, len(panels), sharey=True)
+        for ax, (key, title) in zip(axes, panels):
+            for name, c in curves.items():
+                ax.plot([t * dt_s for t in range(len(c[key]))], c[key], marker="o", markersize=3, label=name)
+            ax.set(title=f"{title} (%)", xlabel="seconds ahead", ylim=(0, 100))
+        handles, labels = axes[0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 4), frameon=False,
+                   bbox_to_anchor=(0.5, -0.02 - 0.06 * math.ceil(len(labels) / 4)))  # fmt: skip
+        fig.tight_layout()
+    return fig
+
+
+def learning_figure(curves: dict[str, dict[str, Any]], smoothed: dict[str, tuple[list[int], list[float]]],
+                    smooth_steps: int) -> Figure:  # fmt: skip
+    """A row per run (benchmarks.curves.read_curve): the training loss (a running mean, `smoothed`) beside the
+    validation loss, then validation VPQ and IoU near and far against the step; the best step marked."""
+    from matplotlib.figure import Figure
+
+    with style():
+        fig = Figure(figsize=(10.5, 2.8 * len(curves)))
+        axes = fig.subplots(len(curves), 3, squeeze=False)
+        for row, (name, c) in zip(axes, curves.items()):
+            val_steps = [r["step"] for r in c["val"]]
+            row[0].plot(*smoothed[name], label=f"train (mean of {smooth_steps} steps)")
+            row[0].plot(val_steps, [r.get("loss", math.nan) for r in c["val"]], marker="o", markersize=3, label="val")
+            row[0].set(title=f"{name}: loss", xlabel="step")
+            row[0].legend(frameon=False)
+            for ax, (metric, label) in zip(row[1:], (("vpq", "VPQ"), ("iou", "IoU"))):
+                for r in ("near", "far"):
+                    ax.plot(val_steps, [100 * v[f"{metric}_{r}"] for v in c["val"]], marker="o", markersize=3,
+                            label=f"{label} {r}")  # fmt: skip
+                if c["stopped"]:
+                    ax.axvline(c["stopped"]["best"]["step"], color="grey", linestyle=":", label="best")
+                ax.set(title=f"{name}: validation {label} (%)", xlabel="step", ylim=(0, 100))
+                ax.legend(frameon=False)
+        fig.tight_layout()
+    return fig

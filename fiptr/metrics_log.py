@@ -1,0 +1,63 @@
+"""A run's log: metrics.jsonl, the record (one JSON object per logged step or validation), and with
+`fiptr train --tensorboard` a TensorBoard mirror of it in RUN/tensorboard/ (every number of each record as a
+scalar under "train/" or "val/", and a prediction picture per validation), which needs the `tensorboard` package.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+TENSORBOARD_DIR = "tensorboard"
+
+
+def require_tensorboard() -> None:
+    """ImportError naming what to install where torch's TensorBoard writer cannot be imported."""
+    try:
+        import torch.utils.tensorboard  # noqa: F401
+    except ImportError:
+        raise ImportError(
+            '--tensorboard needs the tensorboard package: pip install tensorboard (or pip install -e ".[tensorboard]")'
+        ) from None
+
+
+def tensorboard_writer(run_dir: Path, step: int) -> Any:
+    """A torch SummaryWriter into run_dir/tensorboard that drops events past `step` (a resumed run's, logged
+    again), as metrics.jsonl drops its records past the checkpoint."""
+    require_tensorboard()
+    from torch.utils.tensorboard import SummaryWriter
+
+    return SummaryWriter(log_dir=str(run_dir / TENSORBOARD_DIR), purge_step=step + 1 if step else None)
+
+
+class MetricsLog:
+    """Appends records to `path`; `writer` (tensorboard_writer, or None) gets the same numbers."""
+
+    def __init__(self, path: Path, writer: Any = None) -> None:
+        self.file = open(path, "a")
+        self.writer = writer
+
+    def write(self, record: dict[str, Any]) -> None:
+        self.file.write(json.dumps(record) + "\n")
+        self.file.flush()
+        if self.writer is None or "step" not in record:
+            return
+        split = record.get("split", "train")
+        for key, value in record.items():
+            if key != "step" and isinstance(value, (int, float)) and not isinstance(value, bool):
+                self.writer.add_scalar(f"{split}/{key}", value, record["step"])
+        self.writer.flush()
+
+    def picture(self, tag: str, rgb: np.ndarray, step: int) -> None:
+        """An RGB picture [H, W, 3] uint8 (TensorBoard only)."""
+        if self.writer is not None:
+            self.writer.add_image(tag, rgb, step, dataformats="HWC")
+            self.writer.flush()
+
+    def close(self) -> None:
+        self.file.close()
+        if self.writer is not None:
+            self.writer.close()

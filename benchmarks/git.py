@@ -21,7 +21,7 @@ def git_commit(out: Path, message: str) -> None:
     records = list(out.glob(f"runs/**/{RECORD}"))
     # finished runs' curves (not a running one's) and the run configs their records' commands name
     curves = [record.parent / name for record in records for name in ("metrics.jsonl", "run.json")]
-    found = [out / "results.json", out / "RESULTS.md", *out.glob("*.png"), *records, *curves]
+    found = [out / "results.json", out / "RESULTS.md", *out.glob("*.png"), *out.glob("*.svg"), *records, *curves]
     paths = [os.path.relpath(p, out) for p in found if p.exists()]
     if not paths:
         return

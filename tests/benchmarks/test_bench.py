@@ -280,6 +280,7 @@ def test_git_commit_commits_the_suites_files_that_exist_and_only_when_new(tmp_pa
     (suite / "runs" / "fiptr" / "seed1").mkdir()
     (suite / "runs" / "fiptr" / "seed1" / "metrics.jsonl").write_text('{"step": 10}\n')  # still training
     (suite / "RESULTS.md").write_text("table\n")  # no results.json yet
+    (suite / "horizon.svg").write_text("<svg/>")  # the charts, PNG and SVG
     git_commit(suite, "first")
     git_commit(suite, "nothing new")
     log = subprocess.run(["git", "-C", str(tmp_path), "log", "--format=%s"], capture_output=True, text=True)
@@ -287,6 +288,7 @@ def test_git_commit_commits_the_suites_files_that_exist_and_only_when_new(tmp_pa
     assert log.stdout == "first\n" and capsys.readouterr().err == ""
     assert files == [
         "small-main/RESULTS.md",
+        "small-main/horizon.svg",
         "small-main/runs/fiptr/seed0/metrics.jsonl",
         "small-main/runs/fiptr/seed0/record.json",
         "small-main/runs/fiptr/seed0/run.json",

@@ -129,15 +129,21 @@ def wrote_message(path: Path, asked: Path | None) -> str:
     return f"wrote {path}"
 
 
+def check_out_or_video(args: argparse.Namespace, parser: argparse.ArgumentParser, out: str, video: str,
+                       episode: str) -> None:  # fmt: skip
+    """Exactly one of --out and --video, and --video with its --episode; else a one-line error."""
+    if (args.video is None) == (args.out is None):
+        fail(parser, f"give {out} or --episode N --video OUT.mp4 ({video})")
+    if args.video is not None and args.episode is None:
+        fail(parser, f"--video needs --episode N ({episode})")
+
+
 def cmd_show(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from simdata.show import show_sample
     from simdata.storage import DatasetError
     from simdata.video import write_episode_video
 
-    if (args.video is None) == (args.out is None):
-        fail(parser, "give --out PNG (one sample) or --episode N --video OUT.mp4 (a whole episode)")
-    if args.video is not None and args.episode is None:
-        fail(parser, "--video needs --episode N (the episode's index in the manifest)")
+    check_out_or_video(args, parser, "--out PNG (one sample)", "a whole episode", "the episode's index in the manifest")
     try:
         if args.video is not None:
             path = write_episode_video(args.dir, args.episode, args.video, fps=args.fps, progress=not args.quiet)
@@ -186,10 +192,8 @@ def cmd_eval(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from fiptr.evaluate import evaluate, evaluate_checkpoint, format_scores
     from simdata.storage import write_json_atomic
 
-    if (args.video is None) == (args.out is None):
-        fail(parser, "give --out JSON (scores) or --episode N --video OUT.mp4 (one episode's predictions)")
-    if args.video is not None and args.episode is None:
-        fail(parser, "--video needs --episode N (an episode of --split, by its index in the manifest)")
+    check_out_or_video(args, parser, "--out JSON (scores)", "one episode's predictions",
+                       "an episode of --split, by its index in the manifest")  # fmt: skip
     ckpt = open_checkpoint(args, parser) if args.checkpoint is not None else None
     ds = open_split(args, parser, ckpt)
     if ckpt is not None:

@@ -37,6 +37,11 @@ CHANNELS = (24, 40, 112, 320)
 BN_EPS, BN_MOMENTUM = 1e-3, 0.01  # TF's epsilon and decay 0.99, with which the running statistics were kept
 
 
+def blocks_in(stages: int) -> int:
+    """How many MBConv blocks the first `stages` stages hold."""
+    return sum(stage[0] for stage in STAGES[:stages])
+
+
 class SameConv2d(nn.Conv2d):
     """Conv2d with TF "SAME" padding: ceil(size / stride) outputs, any odd padding's extra pixel at the bottom-right.
 
@@ -114,7 +119,7 @@ class EfficientNetLite0(nn.Module):
 
     def forward(self, images: torch.Tensor, *, frozen_stages: int = 0) -> list[torch.Tensor]:
         """The four maps; the stem and the first `frozen_stages` stages (of STAGES) run without gradient."""
-        frozen_blocks = sum(stage[0] for stage in STAGES[:frozen_stages])
+        frozen_blocks = blocks_in(frozen_stages)
         grad = torch.is_grad_enabled()
         with torch.set_grad_enabled(grad and frozen_stages == 0):
             x = self.stem(images)
@@ -129,7 +134,7 @@ class EfficientNetLite0(nn.Module):
     def freeze(self, stages: int) -> list[nn.Module]:
         """No gradient for the stem and the first `stages` stages (0: none), as forward(frozen_stages=stages);
         returns those modules."""
-        frozen_blocks = sum(stage[0] for stage in STAGES[:stages])
+        frozen_blocks = blocks_in(stages)
         frozen = [self.stem, *self.blocks[:frozen_blocks]] if stages > 0 else []
         for module in frozen:
             module.requires_grad_(False)

@@ -166,18 +166,26 @@ def open_checkpoint(args: argparse.Namespace, parser: argparse.ArgumentParser) -
 
 
 def open_split(args: argparse.Namespace, parser: argparse.ArgumentParser, ckpt: Checkpoint | None) -> SimBEVDataset:
-    """--split of --data, with images when the checkpoint's model reads cameras; a one-line error if it is empty."""
-    from simdata.dataset import SimBEVDataset
+    """--split of --data (a generated dataset or a nuScenes-format folder), with images when the checkpoint's
+    model reads cameras; a one-line error if it is empty. A nuScenes folder that is not an export takes its grid,
+    window and image size from the checkpoint (or --preset)."""
+    from simdata.config import DatasetConfig, from_dict
+    from simdata.conventions import LabelConvention
+    from simdata.datasets import open_dataset
     from simdata.storage import DatasetError
 
     cameras = ckpt is not None and ckpt.cameras
+    convention = LabelConvention(newborns=getattr(args, "newborns", False),
+                                 min_visibility=2 if getattr(args, "drop_invisible", False) else 1)  # fmt: skip
+    preset = getattr(args, "preset", None) or "small"
+    config = from_dict(DatasetConfig, ckpt.state["data_config"]) if ckpt is not None else DATA_PRESETS[preset]
     try:
-        ds = SimBEVDataset(args.data, args.split, cameras=cameras)
-    except DatasetError as e:
+        ds = open_dataset(args.data, args.split, config=config, cameras=cameras, convention=convention)
+    except (DatasetError, ValueError) as e:
         fail(parser, str(e))
     if len(ds) == 0:
         fail(parser, f"--split {args.split}: {args.data} has no samples in this split")
-    return ds
+    return ds  # type: ignore[no-any-return]
 
 
 def check_fits(args: argparse.Namespace, parser: argparse.ArgumentParser, ckpt: Checkpoint, ds: SimBEVDataset) -> None:
@@ -186,6 +194,24 @@ def check_fits(args: argparse.Namespace, parser: argparse.ArgumentParser, ckpt: 
         ckpt.check_data(ds.manifest["config"], args.data)
     except ValueError as e:
         fail(parser, f"--checkpoint: {e}")
+
+
+def cmd_export_nuscenes(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    import time
+
+    from simdata.nuscenes.export import export_nuscenes
+    from simdata.storage import DatasetError
+
+    start = time.perf_counter()
+    try:
+        summary = export_nuscenes(args.data, args.out, version=args.version, progress=not args.quiet)
+    except (DatasetError, FileExistsError, ValueError) as e:
+        fail(parser, str(e))
+    size = sum(p.stat().st_size for p in args.out.rglob("*") if p.is_file())
+    print(f"wrote {len(summary['scenes'])} scenes to {args.out} ({size / 2**20:.1f} MiB, "
+          f"{time.perf_counter() - start:.0f} s); open it with nuscenes.NuScenes({args.version!r}, "
+          f"dataroot={str(args.out)!r})")  # fmt: skip
+    return 0
 
 
 def cmd_eval(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -276,7 +302,8 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from fiptr.evaluate import format_scores
     from fiptr.train import CHECKPOINT, train
     from simdata.config import apply_overrides
-    from simdata.storage import DatasetError, read_manifest
+    from simdata.datasets import dataset_kind
+    from simdata.storage import DatasetError
 
     flags = {"--preset": args.preset, "--input": args.input, "--encoder": args.encoder, "--steps": args.steps}
     try:
@@ -289,7 +316,7 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         else:
             chosen = {k: v for k, v in (("input", args.input), ("encoder", args.encoder)) if v is not None}
             run = resolve_run_config(args.preset or "small", steps=args.steps, sets=args.set, **chosen)
-        read_manifest(args.data)
+        dataset_kind(args.data)
     except (ValueError, DatasetError) as e:
         fail(parser, str(e))
     if (args.out / CHECKPOINT).exists() and not args.resume:
@@ -303,7 +330,7 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             fail(parser, str(e))
     try:
         result = train(run, args.data, args.out, device=args.device, resume=args.resume, progress=not args.quiet,
-                       tensorboard=args.tensorboard)  # fmt: skip
+                       tensorboard=args.tensorboard, data_config=DATA_PRESETS[args.preset or "small"])  # fmt: skip
     except ValueError as e:
         fail(parser, str(e))
     if result:  # empty on the ranks other than 0 under torchrun
@@ -369,6 +396,12 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
     p.add_argument("--video", type=Path, help="MP4 of the episode's predictions beside the ground truth, instead of "
                    "scores (an animated GIF where MP4 cannot be encoded)")  # fmt: skip
     p.add_argument("--fps", type=positive_float, default=1.0, help="video frames (windows) per second")
+    p.add_argument("--newborns", action="store_true", help="also count vehicles that first enter the range, "
+                   "visible, in a future frame (FIERY's convention; default: those of the present frame)")  # fmt: skip
+    p.add_argument("--drop-invisible", action="store_true", help="drop vehicles of nuScenes visibility level 1, "
+                   "0-40 %% visible, until seen better (FIERY's and PowerBEV's convention)")  # fmt: skip
+    p.add_argument("--preset", choices=sorted(DATA_PRESETS), help="with --predictor on a nuScenes folder that is "
+                   "not an export: its grid, window and image size (default: small)")  # fmt: skip
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_eval)
 
@@ -386,8 +419,20 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_diagnose)
 
+    p = subs["export-nuscenes"] = sub.add_parser(
+        "export-nuscenes", help="write a dataset in nuScenes format (tables, images, maps) for nuscenes-devkit"
+    )
+    p.add_argument("data", type=Path, help="dataset folder (fiptr generate)")
+    p.add_argument("--out", type=Path, required=True, help="new or empty folder")
+    p.add_argument("--version", choices=("v1.0-mini", "v1.0-trainval"), default="v1.0-trainval",
+                   help="the tables' folder name, which the peers' configs name")  # fmt: skip
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_export_nuscenes)
+
     p = subs["train"] = sub.add_parser("train", help="train FipTR or the dense baseline (model.kind)")
-    p.add_argument("--data", type=Path, required=True, help="dataset folder (fiptr generate)")
+    p.add_argument("--data", type=Path, required=True,
+                   help="dataset folder (fiptr generate) or a nuScenes-format folder (read with --preset's grid, "
+                   "window and image size unless it is an export)")  # fmt: skip
     p.add_argument("--out", type=Path, required=True, help="run folder: metrics.jsonl, checkpoint.pt")
     p.add_argument("--preset", choices=sorted(RUN_PRESETS), help="the config's preset (default: small)")
     p.add_argument("--steps", type=positive_int)

@@ -37,6 +37,7 @@ from fiptr.pictures import prediction_strip
 from fiptr.precision import uses_bf16
 from simdata.config import DatasetConfig, to_dict
 from simdata.dataset import SimBEVDataset, collate, to_device
+from simdata.datasets import open_dataset
 from simdata.lock import folder_lock
 from simdata.storage import DatasetError, write_text_atomic
 
@@ -147,11 +148,12 @@ def _to_float(v: Any) -> Any:
 
 
 def train(run: RunConfig, data_dir: Path, out_dir: Path, *, device: str = "cpu", resume: bool = False,
-          progress: bool = True, family: ModelFamily | None = None,
-          tensorboard: bool = False) -> dict[str, Any]:  # fmt: skip
+          progress: bool = True, family: ModelFamily | None = None, tensorboard: bool = False,
+          data_config: DatasetConfig | None = None) -> dict[str, Any]:  # fmt: skip
     """Train the model of `family` (default: the one run.model.kind names) on `data_dir`'s train split into
     `out_dir`; return the last validation metrics. `tensorboard` mirrors metrics.jsonl into out_dir/tensorboard
-    (fiptr.metrics_log).
+    (fiptr.metrics_log). `data_dir` is a generated dataset or a nuScenes-format folder (simdata.open_dataset);
+    `data_config` gives the grid, window and image size of a nuScenes folder that is not an export.
 
     Launched by torchrun, every rank calls this; see the module docstring.
     """
@@ -159,7 +161,7 @@ def train(run: RunConfig, data_dir: Path, out_dir: Path, *, device: str = "cpu",
     ctx = distributed.init(device)
     try:
         with folder_lock(out_dir) if ctx.is_main else contextlib.nullcontext():  # one job per run folder
-            return _train(run, Path(data_dir), Path(out_dir), ctx, family, resume=resume,
+            return _train(run, Path(data_dir), Path(out_dir), ctx, family, resume=resume, data_config=data_config,
                           progress=progress and ctx.is_main, tensorboard=tensorboard)  # fmt: skip
     except OSError as e:  # a write cut short (a full disk) often names no file: name the run's folder
         if e.filename is None:
@@ -170,13 +172,14 @@ def train(run: RunConfig, data_dir: Path, out_dir: Path, *, device: str = "cpu",
 
 
 def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Context, family: ModelFamily, *,
-           resume: bool, progress: bool, tensorboard: bool) -> dict[str, Any]:  # fmt: skip
+           resume: bool, progress: bool, tensorboard: bool,
+           data_config: DatasetConfig | None) -> dict[str, Any]:  # fmt: skip
     if ctx.is_main:
         out_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(run.train.seed)  # the only global generator in use: data draws have their own seeds
     cameras = run.model.encoder.input == "cameras"
-    ds = SimBEVDataset(data_dir, "train", cameras=cameras, augment=cameras, seed=run.train.seed)
-    val = SimBEVDataset(data_dir, "val", cameras=cameras, verify=ctx.is_main)
+    ds = open_dataset(data_dir, "train", config=data_config, cameras=cameras, augment=cameras, seed=run.train.seed)
+    val = open_dataset(data_dir, "val", config=data_config, cameras=cameras, verify=ctx.is_main)
     for split in (ds, val):
         if len(split) == 0:
             raise DatasetError(f"{data_dir}: its {split.split} split has no samples; training needs train and val")

@@ -15,26 +15,56 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from simdata.cameras import CameraRig
 from simdata.config import DatasetConfig, from_dict
-from simdata.geometry import BEVGrid
-from simdata.sample import CAMERA_KEYS, LABEL_KEYS, build_labels, window_presents
+from simdata.conventions import LabelConvention, counted_instances
+from simdata.geometry import BEVGrid, invert_pose, transform_boxes
+from simdata.sample import CAMERA_KEYS, LABEL_KEYS, build_labels, frame_slice, seen_by_pixels, window_presents
 from simdata.storage import (
     FRAME_KEYS,
     SPLITS,
     DatasetError,
-    EpisodeRecord,
     episode_path,
     load_shard,
     read_manifest,
     verify_shard,
 )
+from simdata.visibility import visibility_level, visible_fraction
 
 IMAGE_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32) * 255.0
 IMAGE_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32) * 255.0
 RAGGED_KEYS = ("boxes", "labels", "instance_ids", "track_ids", "future_boxes")
 
 
-class SimBEVDataset(Dataset):
+class WindowDataset(Dataset):
+    """Samples that are windows of episodes: `records` (one per episode), `index` [(record, present frame)] and
+    the epoch that seeds augmentation. Subclasses fill those and write `get`."""
+
+    records: list[Any]
+    index: list[tuple[int, int]]
+    epoch: int = 0
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Changes the augmentation draws (call once per epoch, as with DistributedSampler)."""
+        self.epoch = epoch
+
+    def window(self, i: int) -> tuple[Any, int]:
+        """The episode record and the present frame index of sample i."""
+        k, present = self.index[i]
+        return self.records[k], present
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        return self.get(i, self.epoch)
+
+    def get(self, i: int, epoch: int) -> dict[str, torch.Tensor]:
+        """Sample i with the augmentation draws of `epoch` (an IndexError out of range)."""
+        raise NotImplementedError
+
+
+class SimBEVDataset(WindowDataset):
     """Samples of one split of a dataset made by `fiptr generate`.
 
     Args:
@@ -45,6 +75,7 @@ class SimBEVDataset(Dataset):
         augment: photometric augmentation of the images, seeded by (seed, epoch, index).
         cache_shards: episodes whose labels are kept decoded per process (an episode gives many windows);
             the camera frames of a sample are read on their own (storage.FRAME_KEYS), never the episode's.
+        convention: which vehicles the `instance` maps count where the peers disagree (simdata.conventions).
     """
 
     def __init__(
@@ -57,6 +88,7 @@ class SimBEVDataset(Dataset):
         augment: bool = False,
         seed: int = 0,
         cache_shards: int = 8,
+        convention: LabelConvention | None = None,
     ) -> None:
         if split not in SPLITS:
             raise ValueError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
@@ -77,18 +109,13 @@ class SimBEVDataset(Dataset):
         self.index = [
             (k, p) for k, r in enumerate(self.records) for p in window_presents(r["frames"], self.config.labels)
         ]
-        self.keys = LABEL_KEYS + (tuple(k for k in CAMERA_KEYS if k not in FRAME_KEYS) if cameras else ())
+        self.convention = convention = convention or LabelConvention()
+        rig_keys = cameras or convention.min_visibility > 1  # visibility levels project the boxes into the cameras
+        self.keys = LABEL_KEYS + (tuple(k for k in CAMERA_KEYS if k not in FRAME_KEYS) if rig_keys else ())
         self.frame_keys = tuple(k for k in CAMERA_KEYS if k in FRAME_KEYS) if cameras else ()
         self.cache_shards = cache_shards
         self._cache: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()
         self.epoch = 0
-
-    def __len__(self) -> int:
-        return len(self.index)
-
-    def set_epoch(self, epoch: int) -> None:
-        """Changes the augmentation draws (call once per epoch, as with DistributedSampler)."""
-        self.epoch = epoch
 
     def shard(self, k: int) -> dict[str, np.ndarray]:
         if k not in self._cache:
@@ -98,14 +125,6 @@ class SimBEVDataset(Dataset):
         self._cache.move_to_end(k)
         return self._cache[k]
 
-    def window(self, i: int) -> tuple[EpisodeRecord, int]:
-        """The episode record and the present frame index of sample i."""
-        k, present = self.index[i]
-        return self.records[k], present
-
-    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        return self.get(i, self.epoch)
-
     def get(self, i: int, epoch: int) -> dict[str, torch.Tensor]:
         """Sample i with the augmentation draws of `epoch`."""
         if not 0 <= i < len(self):
@@ -113,6 +132,11 @@ class SimBEVDataset(Dataset):
         k, present = self.index[i]
         shard = self.shard(k)
         sample = build_labels(shard, present, self.grid, self.config.labels)
+        if not self.convention.is_default:
+            labels = self.config.labels
+            sample["instance"] = counted_instances(shard, present, self.grid, labels, sample["track_ids"],
+                                                   self.convention, lambda f: seen_by_pixels(shard, f, labels),
+                                                   lambda f: self.visibility_levels(shard, f))  # fmt: skip
         if self.cameras:
             past = range(present - self.config.labels.past_frames + 1, present + 1)
             frames = load_shard(self.paths[k], self.frame_keys, frames=past)
@@ -127,6 +151,14 @@ class SimBEVDataset(Dataset):
             sample["cam2ego"] = np.repeat(shard["cam2ego"][None], T_in, 0).astype(np.float32)
             sample["depth"] = frames["depth"].astype(np.float32)
         return {key: torch.from_numpy(np.ascontiguousarray(v)) for key, v in sample.items()}
+
+    def visibility_levels(self, shard: dict[str, np.ndarray], f: int) -> np.ndarray:
+        """nuScenes' visibility level (1..4) of the boxes of frame f, from their pixels (simdata.visibility)."""
+        cam = self.config.camera
+        rig = CameraRig(shard["intrinsics"], shard["cam2ego"], cam.height_px, cam.width_px)
+        sl = frame_slice(shard, f)
+        boxes = transform_boxes(invert_pose(shard["ego_pose"][f]), shard["boxes"][sl])
+        return visibility_level(visible_fraction(rig, boxes, shard["box_visible_px"][sl].astype(np.float64)))
 
     @staticmethod
     def _augment(images: np.ndarray, rng: np.random.Generator) -> np.ndarray:

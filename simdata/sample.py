@@ -39,19 +39,23 @@ def frame_slice(shard: dict[str, np.ndarray], f: int) -> slice:
     return slice(int(off[f]), int(off[f + 1]))
 
 
-def select_targets(shard: dict[str, np.ndarray], present: int, grid: BEVGrid, cfg: LabelConfig) -> np.ndarray:
-    """Track ids [N] (sorted) of the sample's instances by the target rule above."""
+def select_targets(shard: dict[str, np.ndarray], present: int, grid: BEVGrid, seen: np.ndarray) -> np.ndarray:
+    """Track ids [N] (sorted) of the sample's instances: the boxes of frame `present` whose centre lies inside the
+    BEV range and that `seen` [boxes of that frame] (bool) keeps, by the target rule above or a reader's own."""
     sl = frame_slice(shard, present)
-    world_to_ego = invert_pose(shard["ego_pose"][present])
-    boxes = transform_boxes(world_to_ego, shard["boxes"][sl])
-    inside = (
-        (boxes[:, X] >= grid.x_min_m)
-        & (boxes[:, X] < grid.x_max_m)
-        & (boxes[:, Y] >= grid.y_min_m)
-        & (boxes[:, Y] < grid.y_max_m)
-    )
-    seen = shard["box_visible_px"][sl] >= cfg.min_visible_pixels
-    return np.sort(shard["box_track_id"][sl][inside & seen])
+    boxes = transform_boxes(invert_pose(shard["ego_pose"][present]), shard["boxes"][sl])
+    return np.sort(shard["box_track_id"][sl][inside_range(grid, boxes) & seen])
+
+
+def inside_range(grid: BEVGrid, boxes: np.ndarray) -> np.ndarray:
+    """[N] True where the centre of a [N, 9] box (in the grid's frame) lies inside the BEV range."""
+    x, y = boxes[:, X], boxes[:, Y]
+    return (x >= grid.x_min_m) & (x < grid.x_max_m) & (y >= grid.y_min_m) & (y < grid.y_max_m)
+
+
+def seen_by_pixels(shard: dict[str, np.ndarray], present: int, cfg: LabelConfig) -> np.ndarray:
+    """The visible-pixel rule: [boxes of frame `present`] True where some camera shows min_visible_pixels."""
+    return shard["box_visible_px"][frame_slice(shard, present)] >= cfg.min_visible_pixels
 
 
 def aligned_boxes(shard: dict[str, np.ndarray], f: int, tracks: np.ndarray, world_to_ego: np.ndarray) -> np.ndarray:
@@ -70,11 +74,22 @@ def aligned_boxes(shard: dict[str, np.ndarray], f: int, tracks: np.ndarray, worl
 
 def build_labels(shard: dict[str, np.ndarray], present: int, grid: BEVGrid, cfg: LabelConfig) -> dict[str, np.ndarray]:
     """Labels of the window around `present` (numpy; shapes as DESIGN.md's sample table, without a batch)."""
+    tracks = select_targets(shard, present, grid, seen_by_pixels(shard, present, cfg))
+    labels = window_labels(shard, present, grid, cfg, tracks)
+    labels["drivable"] = rasterise_drivable(grid, shard["road_quads"], invert_pose(shard["ego_pose"][present]))
+    return labels
+
+
+def window_labels(shard: dict[str, np.ndarray], present: int, grid: BEVGrid, cfg: LabelConfig,
+                  tracks: np.ndarray) -> dict[str, np.ndarray]:  # fmt: skip
+    """The labels of `tracks` (sorted track ids) in the window around `present`, all but the drivable area.
+
+    `shard` needs ego_pose, boxes, box_track_id, box_class and frame_offsets (a nuScenes reader builds them too).
+    """
     T_in, T_out = cfg.past_frames, cfg.future_frames
     frames = range(present - T_in + 1, present + T_out + 1)  # t = -(T_in - 1) .. T_out
     P0 = shard["ego_pose"][present]
     world_to_ego = invert_pose(P0)
-    tracks = select_targets(shard, present, grid, cfg)
     ids = np.arange(1, len(tracks) + 1, dtype=np.int64)
 
     # Boxes of every frame of the window, and of t = -1 even when T_in = 1 (the flow at t = 0 needs it).
@@ -99,5 +114,4 @@ def build_labels(shard: dict[str, np.ndarray], present: int, grid: BEVGrid, cfg:
         "track_ids": tracks.astype(np.int64),
         "future_boxes": np.stack([boxes[t] for t in range(T_out + 1)]).astype(np.float32),
         "past_instance": np.stack([maps[t] for t in range(-T_in + 1, 1)]),
-        "drivable": rasterise_drivable(grid, shard["road_quads"], world_to_ego),
     }

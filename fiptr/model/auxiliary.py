@@ -17,7 +17,7 @@ def encoder_terms(outputs: dict[str, Any], batch: dict[str, Any], cfg: ModelConf
     """loss_depth (with depth_logits and depth supervision) and loss_bev_seg (with bev_seg_logits), unweighted."""
     terms: dict[str, Tensor] = {}
     enc = cfg.encoder
-    if enc.depth_supervision and "depth_logits" in outputs:
+    if enc.depth_supervision and "depth_logits" in outputs and "depth" in batch:  # no depth without lidar (nuScenes)
         terms["loss_depth"] = depth_loss(outputs["depth_logits"], batch["depth"], depth_min_m=enc.depth_min_m,
                                          depth_max_m=enc.depth_max_m, count_mean=count_mean)  # fmt: skip
     if "bev_seg_logits" in outputs:

@@ -9,8 +9,10 @@ sample's own (box mAP is scored on the present frame's instances either way).
 The rule: a vehicle qualifies at frame t (0..T_out) when its centre lies inside the BEV range, the dataset's
 own rule sees it at t (visible pixels, or a nuScenes reader's TargetRule) and its visibility level is at least
 `min_visibility`. Counted are the vehicles that qualify at t = 0, and with `newborns` those that first qualify
-later; each is drawn from its first qualifying frame on, wherever it is. Unlike FIERY, a counted vehicle stays
-in the maps in later frames of level 1 (PowerBEV's rule: dropped only until first seen).
+later; each is drawn from its first qualifying frame on, wherever it is. Where this differs from the peers:
+FIERY drops every level-1 annotation frame by frame (a vehicle can vanish and come back), here a counted
+vehicle stays, as in PowerBEV; PowerBEV also counts a vehicle seen at level >= 2 only in a past frame
+(t = -2, -1), and draws only boxes whose footprint lies wholly inside the range, here the centre decides.
 """
 
 from __future__ import annotations

@@ -30,7 +30,7 @@ import numpy as np
 from tqdm import tqdm
 
 from simdata.cameras import CAMERA_NAMES, CameraRig
-from simdata.config import CLASSES
+from simdata.config import CLASSES, DatasetConfig, from_dict
 from simdata.geometry import VX, VY, YAW, invert_pose, transform_boxes, yaw_of
 from simdata.nuscenes.schema import (
     ATTRIBUTES,
@@ -57,9 +57,8 @@ EXPORT_RECORD = "fiptr_export.json"
 EXPORT_FORMAT = "fiptr-nuscenes-export"
 SPLITS_FILE = "splits.json"
 CHANNELS = (*CAMERA_NAMES, LIDAR)
-FIRST_US = 1_700_000_000_000_000  # scene k starts 100 s after scene k - 1: 2 Hz scenes are at most 50 s here
-SCENE_US = 100_000_000
-MAP_MARGIN_M = 75.0  # past the farthest corner of a 100 m x 100 m grid around any ego pose (50 sqrt 2 m)
+FIRST_US = 1_700_000_000_000_000
+SCENE_GAP_US = 10_000_000  # scenes follow each other 10 s apart
 
 
 def scene_names(records: Sequence[Mapping[str, Any]], version: str) -> dict[int, str]:
@@ -69,8 +68,9 @@ def scene_names(records: Sequence[Mapping[str, Any]], version: str) -> dict[int,
     for split, pool in names.items():
         episodes = sorted(r["index"] for r in records if r["split"] == split)
         if len(episodes) > len(pool):
+            hint = "; export with --version v1.0-trainval" if version == "v1.0-mini" else ""
             raise ValueError(f"--version {version}: has {len(pool)} scene names for {split} episodes, the dataset "
-                             f"has {len(episodes)}; export with --version v1.0-trainval")  # fmt: skip
+                             f"has {len(episodes)}{hint}")  # fmt: skip
         out.update(zip(episodes, pool))
     return out
 
@@ -94,11 +94,11 @@ def static_tables() -> dict[str, list[dict[str, Any]]]:
     }
 
 
-def scene_offset(shard: dict[str, np.ndarray]) -> tuple[np.ndarray, tuple[int, int]]:
-    """The world -> global shift that puts everything a scene holds MAP_MARGIN_M inside a non-negative map,
-    and that map's (height, width) in pixels."""
+def scene_offset(shard: dict[str, np.ndarray], margin_m: float) -> tuple[np.ndarray, tuple[int, int]]:
+    """The world -> global shift that puts everything a scene holds `margin_m` inside a non-negative map, and
+    that map's (height, width) in pixels."""
     pts = np.concatenate([shard["road_quads"].reshape(-1, 2), shard["ego_pose"][:, :2, 3], shard["boxes"][:, :2]])
-    lo, hi = pts.min(0) - MAP_MARGIN_M, pts.max(0) + MAP_MARGIN_M
+    lo, hi = pts.min(0) - margin_m, pts.max(0) + margin_m
     size = np.ceil((hi - lo) / MAP_RESOLUTION_M).astype(int)
     return -lo, (int(size[1]), int(size[0]))
 
@@ -118,12 +118,17 @@ def drivable_map(quads_global: np.ndarray, shape: tuple[int, int]) -> np.ndarray
 class SceneWriter:
     """Appends one episode's records to the tables and writes its files under `root`."""
 
-    def __init__(self, root: Path, tables: dict[str, list[dict[str, Any]]], rig: CameraRig) -> None:
-        self.root, self.tables, self.rig = root, tables, rig
+    def __init__(self, root: Path, tables: dict[str, list[dict[str, Any]]], cfg: DatasetConfig) -> None:
+        self.root, self.tables = root, tables
+        g = cfg.grid
+        # the map reaches past the farthest grid corner around any ego pose, rotated any way, by a cell
+        self.map_margin_m = float(np.hypot(max(-g.x_min_m, g.x_max_m), max(-g.y_min_m, g.y_max_m))) + g.resolution_m
+        self.start_us = FIRST_US
 
     def add(self, record: dict[str, Any], name: str, shard: dict[str, np.ndarray]) -> None:
-        ep = record["index"]
-        offset, map_shape = scene_offset(shard)
+        offset, map_shape = scene_offset(shard, self.map_margin_m)
+        h, w = shard["images"].shape[-2:]
+        rig = CameraRig(shard["intrinsics"], shard["cam2ego"], int(h), int(w))
         log, map_tok, scene = token("log", name), token("map", name), token("scene", name)
         self.write(f"maps/{map_tok}.png", png(drivable_map(shard["road_quads"] + offset, map_shape)))
         self.tables["log"].append({"token": log, "logfile": f"{name}-{record['scenario']}", "vehicle": "simulated",
@@ -138,7 +143,8 @@ class SceneWriter:
                 "translation": T[:3, 3].tolist(), "rotation": quaternion_from_matrix(T[:3, :3]),
                 "camera_intrinsic": shard["intrinsics"][c].tolist() if cam else []})  # fmt: skip
         frames = len(shard["ego_pose"])
-        stamps = [FIRST_US + ep * SCENE_US + f * KEYFRAME_US for f in range(frames)]
+        stamps = [self.start_us + f * KEYFRAME_US for f in range(frames)]
+        self.start_us = stamps[-1] + SCENE_GAP_US
         samples = [token("sample", name, f) for f in range(frames)]
         about = f"simulated {record['scenario']}, seed {record['seed']}"
         self.tables["scene"].append({"token": scene, "log_token": log, "nbr_samples": frames, "name": name,
@@ -149,7 +155,7 @@ class SceneWriter:
                                           "prev": samples[f - 1] if f else "",
                                           "next": samples[f + 1] if f + 1 < frames else ""})  # fmt: skip
             self.add_keyframe(name, f, frames, stamps[f], samples[f], shard, offset)
-        self.add_annotations(name, shard, offset, samples)
+        self.add_annotations(name, shard, offset, samples, rig)
 
     def add_keyframe(self, name: str, f: int, frames: int, stamp: int, sample: str,
                      shard: dict[str, np.ndarray], offset: np.ndarray) -> None:  # fmt: skip
@@ -175,8 +181,9 @@ class SceneWriter:
                 "next": token("sample_data", name, f + 1, ch) if f + 1 < frames else ""})  # fmt: skip
 
     def add_annotations(self, name: str, shard: dict[str, np.ndarray], offset: np.ndarray,
-                        samples: list[str]) -> None:  # fmt: skip
-        """sample_annotation rows frame by frame, linked per track; instance rows in track-id order."""
+                        samples: list[str], rig: CameraRig) -> None:  # fmt: skip
+        """sample_annotation rows track by track (in track-id order), linked frame to frame; instance rows in
+        track-id order."""
         tracks: dict[int, list[tuple[int, int]]] = {}  # track -> [(frame, row)]
         for f in range(len(shard["ego_pose"])):
             for row in range(*frame_slice(shard, f).indices(len(shard["boxes"]))):
@@ -186,7 +193,7 @@ class SceneWriter:
             sl = frame_slice(shard, f)
             ego = transform_boxes(invert_pose(shard["ego_pose"][f]), shard["boxes"][sl])
             rows = range(*sl.indices(len(shard["boxes"])))
-            frac = visible_fraction(self.rig, ego, shard["box_visible_px"][sl].astype(np.float64))
+            frac = visible_fraction(rig, ego, shard["box_visible_px"][sl].astype(np.float64))
             levels.update(zip(rows, visibility_token(frac)))
         for track in sorted(tracks):
             seen = tracks[track]
@@ -252,23 +259,24 @@ def export_nuscenes(data: Path, out: Path, *, version: str = "v1.0-trainval", pr
         raise ValueError(f"--version: expected one of {', '.join(VERSIONS)}, got {version!r}")
     data, out = Path(data), Path(out)
     manifest = read_manifest(data)
+    cfg = from_dict(DatasetConfig, manifest["config"])
+    if abs(cfg.sim.keyframe_s * 1e6 - KEYFRAME_US) > 0.5:
+        raise ValueError(f"{data}: keyframes are {cfg.sim.keyframe_s} s apart (config sim.keyframe_s); nuScenes "
+                         f"keyframes are {KEYFRAME_US / 1e6} s apart")  # fmt: skip
     records = sorted(manifest["episodes"], key=lambda r: r["index"])
     names = scene_names(records, version)
     tables: dict[str, list[dict[str, Any]]] = {name: [] for name in TABLES} | static_tables()
     with building(out) as tmp:
-        writer = None
+        writer = SceneWriter(tmp, tables, cfg)
         for record in tqdm(records, desc="export", unit="scene", disable=not progress, dynamic_ncols=True):
             verify_shard(data, record)
             shard = load_shard(episode_path(data, record))
-            if writer is None:
-                h, w = shard["images"].shape[-2:]
-                writer = SceneWriter(tmp, tables, CameraRig(shard["intrinsics"], shard["cam2ego"], int(h), int(w)))
             writer.add(record, names[record["index"]], shard)
         for name, rows in tables.items():
             write_file(tmp, f"{version}/{name}.json", json_bytes(rows))
         splits = {s: [names[r["index"]] for r in records if r["split"] == s] for s in ("train", "val", "test")}
         write_file(tmp, f"{version}/{SPLITS_FILE}", json_bytes(splits))
-        summary = {"format": EXPORT_FORMAT, "version": version, "source": str(data),
+        summary = {"format": EXPORT_FORMAT, "version": version, "source": str(data.resolve()),
                    "source_digest": dataset_digest(manifest), "config": manifest["config"],
                    "scenes": {names[r["index"]]: {"episode": r["index"], "split": r["split"],
                                                        "scenario": r["scenario"]} for r in records}}  # fmt: skip

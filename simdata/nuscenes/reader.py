@@ -7,7 +7,7 @@ LIDAR_TOP sample's ego pose made planar (x, y, yaw), as the peers have it. Boxes
 and future boxes come from the annotations through the same code as the synthetic labels
 (simdata.sample.window_labels); velocity is the devkit's `box_velocity` (prev/next annotations over their
 timestamps). Instances are the vehicle.* annotations of the present keyframe inside the BEV range that pass
-the peers' rule (TargetRule: visibility level >= 2 and a lidar or radar point). Images are resized to the
+a TargetRule (nuScenes: the peers' visibility level >= 2; an export: its own pixel rule). Images are resized to the
 config's width and cropped from the top (the sky) to its height, with the intrinsics changed to match. The
 drivable area is read from the log's map mask. Without lidar there is no depth key (training skips the
 depth loss).
@@ -30,7 +30,7 @@ from simdata.config import CLASSES, DatasetConfig, from_dict, to_dict
 from simdata.conventions import LabelConvention, counted_instances
 from simdata.dataset import IMAGE_MEAN, IMAGE_STD, SimBEVDataset, WindowDataset
 from simdata.geometry import BEVGrid, invert_pose, pose_matrix, yaw_of
-from simdata.nuscenes.export import SPLITS_FILE, read_export_record
+from simdata.nuscenes.export import EXPORT_RECORD, SPLITS_FILE, read_export_record
 from simdata.nuscenes.schema import (
     LIDAR,
     VERSIONS,
@@ -40,18 +40,20 @@ from simdata.nuscenes.schema import (
     pose_from_record,
 )
 from simdata.nuscenes.splits import official_split
+from simdata.nuscenes.tables import NuScenesTables
 from simdata.sample import frame_slice, select_targets, window_labels, window_presents
-from simdata.storage import SPLITS, DatasetError, resolve_inside
+from simdata.storage import SPLITS, DatasetError
 
 
 @dataclass(frozen=True)
 class TargetRule:
-    """Which present-frame annotations are instances: the peers drop visibility level 1 (0-40 %) and boxes no
-    lidar or radar point hit (mmdet3d's valid_flag). An export's num_lidar_pts is its visible pixel count, so
-    `min_points = labels.min_visible_pixels, min_visibility = 1` is this project's pixel rule."""
+    """Which present-frame annotations are instances: FIERY and PowerBEV drop visibility level 1 (0-40 %);
+    `min_points = 1` also drops boxes no lidar or radar point hit (mmdet3d's valid_flag, BEVerse). An export's
+    num_lidar_pts is its visible pixel count, so `min_visibility = 1, min_points = labels.min_visible_pixels`
+    is this project's pixel rule (the default for an export, so it reads back as the dataset it came from)."""
 
     min_visibility: int = 2
-    min_points: int = 1
+    min_points: int = 0
 
 
 def find_version(root: Path) -> str:
@@ -69,54 +71,6 @@ def is_nuscenes_folder(root: Path) -> bool:
     return root.is_dir() and any((p / "sample.json").is_file() for p in root.iterdir() if p.is_dir())
 
 
-class NuScenesTables:
-    """The tables a reader needs, loaded as JSON and indexed by token; a missing or broken table names its file."""
-
-    def __init__(self, root: Path, version: str) -> None:
-        self.root, self.version = Path(root), version
-        names = ("scene", "sample", "sample_data", "ego_pose", "calibrated_sensor", "sensor", "sample_annotation",
-                 "instance", "category", "log", "map")  # fmt: skip
-        self.rows = {name: self.load(name) for name in names}
-        self.by_token = {name: {r["token"]: r for r in rows} for name, rows in self.rows.items()}
-        channel_of = {s["token"]: s["channel"] for s in self.rows["sensor"]}
-        self.channel = {c["token"]: channel_of[c["sensor_token"]] for c in self.rows["calibrated_sensor"]}
-        self.keyframe_data: dict[str, dict[str, dict]] = {}  # sample -> channel -> sample_data
-        for sd in self.rows["sample_data"]:
-            if sd["is_key_frame"]:
-                self.keyframe_data.setdefault(sd["sample_token"], {})[self.channel[sd["calibrated_sensor_token"]]] = sd
-        self.annotations: dict[str, list[dict]] = {}
-        for a in self.rows["sample_annotation"]:
-            self.annotations.setdefault(a["sample_token"], []).append(a)
-        self.map_of_log = {log: m for m in self.rows["map"] for log in m["log_tokens"]}
-
-    def load(self, name: str) -> list[dict[str, Any]]:
-        path = self.root / self.version / f"{name}.json"
-        try:
-            rows = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise DatasetError(f"{path}: cannot read table {name!r} ({e})") from e
-        if not isinstance(rows, list) or not all(isinstance(r, dict) and "token" in r for r in rows):
-            raise DatasetError(f"{path}: expected a list of records with a 'token'")
-        return rows
-
-    def path(self, name: str, table: str, token: str) -> Path:
-        """root/name for a file named by a record, refused unless it stays inside root (storage.resolve_inside)."""
-        return resolve_inside(self.root, name, source=self.root / self.version / f"{table}.json",
-                              entry=f"{table} {token}'s filename")  # fmt: skip
-
-    def scene_samples(self, scene: dict) -> list[dict]:
-        """The samples of a scene in time order, following the next links (a cycle or dangling link is an error)."""
-        out: list[dict] = []
-        tok = scene["first_sample_token"]
-        while tok:
-            if tok not in self.by_token["sample"] or len(out) > len(self.rows["sample"]):
-                raise DatasetError(f"{self.root / self.version}/sample.json: scene {scene['name']!r} has a broken "
-                                   f"chain of samples at {tok!r}")  # fmt: skip
-            out.append(self.by_token["sample"][tok])
-            tok = out[-1]["next"]
-        return out
-
-
 def planar(T: np.ndarray) -> np.ndarray:
     """The x, y, yaw part of a [4, 4] pose (the peers' label frame drops z, roll and pitch)."""
     return pose_matrix(T[0, 3], T[1, 3], float(yaw_of(T)))
@@ -131,13 +85,15 @@ class NuScenesDataset(WindowDataset):
             split (v1.0-mini: mini_train, and mini_val for both val and test; v1.0-trainval: train, and val for
             both val and test, as the peers score on val).
         config: grid, window and image size; an export's default is the config of the dataset it came from.
-        rule: which present-frame annotations are instances (TargetRule).
+        rule: which present-frame annotations are instances (TargetRule; an export's default is the pixel rule
+            of the dataset it came from, another folder's the peers' visibility rule).
+        maps_cached: map masks kept decoded (nuScenes has 4, of up to some hundred MB each).
         convention: which vehicles the `instance` maps count where the peers disagree (simdata.conventions).
     """
 
     def __init__(self, root: str | Path, split: str = "train", *, config: DatasetConfig | None = None,
-                 cameras: bool = True, augment: bool = False, seed: int = 0, rule: TargetRule = TargetRule(),
-                 convention: LabelConvention | None = None, maps_cached: int = 2) -> None:  # fmt: skip
+                 cameras: bool = True, augment: bool = False, seed: int = 0, rule: TargetRule | None = None,
+                 convention: LabelConvention | None = None, maps_cached: int = 4) -> None:  # fmt: skip
         if split not in SPLITS:
             raise ValueError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
         self.root = Path(root)
@@ -146,7 +102,13 @@ class NuScenesDataset(WindowDataset):
             if export is None:
                 raise ValueError(f"{self.root}: a nuScenes folder needs a DatasetConfig (--preset) for its grid, "
                                  "window and image size")  # fmt: skip
-            config = from_dict(DatasetConfig, export["config"])
+            try:
+                config = from_dict(DatasetConfig, export["config"])
+            except (KeyError, ValueError, TypeError) as e:
+                raise DatasetError(f"{self.root / EXPORT_RECORD}: field 'config' is invalid ({e})") from e
+        if rule is None:
+            pixels = TargetRule(min_visibility=1, min_points=config.labels.min_visible_pixels)
+            rule = pixels if export is not None else TargetRule()
         self.config, self.grid = config, BEVGrid.from_config(config.grid)
         self.split, self.cameras, self.augment, self.seed, self.rule = split, cameras, augment, seed, rule
         self.convention = convention or LabelConvention()
@@ -155,8 +117,11 @@ class NuScenesDataset(WindowDataset):
         names = self.split_scenes(version, split)
         scenes = [s for s in self.tables.rows["scene"] if s["name"] in names]
         self.scenes = [self.read_scene(s) for s in scenes]
-        self.records = [{"index": k, "name": s["name"], "split": split, "frames": len(sc["ego_pose"]),
-                         "scenario": self.tables.by_token["log"][s["log_token"]].get("location", "")}
+        # an export's scenes keep their episode's index (what fiptr eval --episode names)
+        episode = {name: v.get("episode") for name, v in (export or {}).get("scenes", {}).items()}
+        location = {log["token"]: log.get("location", "") for log in self.tables.rows["log"]}
+        self.records = [{"index": episode.get(s["name"], k), "name": s["name"], "split": split,
+                         "frames": len(sc["ego_pose"]), "scenario": location[s["log_token"]]}
                         for k, (s, sc) in enumerate(zip(scenes, self.scenes))]  # fmt: skip
         self.index = [(k, p) for k, r in enumerate(self.records) for p in window_presents(r["frames"], config.labels)]
         self.manifest = {"config": to_dict(config)}  # what fiptr's checkpoint checks read
@@ -166,20 +131,25 @@ class NuScenesDataset(WindowDataset):
 
     def split_scenes(self, version: str, split: str) -> set[str]:
         path = self.root / version / SPLITS_FILE
-        if path.is_file():
-            try:
-                splits = json.loads(path.read_text())
-                return set(splits[split])
-            except (OSError, json.JSONDecodeError, KeyError, TypeError) as e:
-                raise DatasetError(f"{path}: expected lists of scene names under train, val and test ({e})") from e
-        return official_split(version, split, {s["name"] for s in self.tables.rows["scene"]})
+        held = {s["name"] for s in self.tables.rows["scene"]}
+        if not path.is_file():
+            return official_split(version, split, held)
+        try:
+            names = json.loads(path.read_text()).get(split)
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError) as e:
+            raise DatasetError(f"{path}: expected an object of scene name lists under train, val and test ({e})") from e
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise DatasetError(f"{path}: field {split!r} is {names!r}, expected a list of scene names")
+        missing = sorted(set(names) - held)
+        if missing:
+            raise DatasetError(f"{path}: {split} names scene {missing[0]!r}, which scene.json does not hold")
+        return set(names)
 
     def read_scene(self, scene: dict) -> dict[str, Any]:
         """A scene as the arrays window_labels reads (world = nuScenes global), plus what images and maps need."""
         t = self.tables
         samples = t.scene_samples(scene)
         poses, boxes, tracks, classes, seen, levels, offsets = [], [], [], [], [], [], [0]
-        instance_index = {r["token"]: k + 1 for k, r in enumerate(t.rows["instance"])}
         for s in samples:
             data = t.keyframe_data.get(s["token"], {})
             if LIDAR not in data:
@@ -193,7 +163,7 @@ class NuScenesDataset(WindowDataset):
                 if cls is None:
                     continue
                 boxes.append(self.box(a))
-                tracks.append(instance_index[a["instance_token"]])
+                tracks.append(t.instance_index[a["instance_token"]])
                 classes.append(CLASSES.index(cls))
                 points = int(a.get("num_lidar_pts", 0)) + int(a.get("num_radar_pts", 0))
                 levels.append(int(a.get("visibility_token") or 0))
@@ -222,8 +192,8 @@ class NuScenesDataset(WindowDataset):
         """The devkit's box_velocity in the plane: centre difference over prev/next (one side at a track's end),
         0 when the annotations are more than 1.5 s apart (3 s with both sides) or the track has one box."""
         anns, samples = self.tables.by_token["sample_annotation"], self.tables.by_token["sample"]
-        first = anns.get(a["prev"], a) if a["prev"] else a
-        last = anns.get(a["next"], a) if a["next"] else a
+        first = anns[a["prev"]] if a["prev"] else a  # the links were checked (NuScenesTables)
+        last = anns[a["next"]] if a["next"] else a
         if first is last:
             return 0.0, 0.0
         dt = (samples[last["sample_token"]]["timestamp"] - samples[first["sample_token"]]["timestamp"]) * 1e-6
@@ -262,7 +232,7 @@ class NuScenesDataset(WindowDataset):
         px = np.round(xy @ A[:2, :2].T + A[:2, 2]).astype(np.int64)
         inside = (px[:, 0] >= 0) & (px[:, 0] < mask.shape[1]) & (px[:, 1] >= 0) & (px[:, 1] < mask.shape[0])
         out = np.zeros(len(px), bool)
-        out[inside] = mask[px[inside, 1], px[inside, 0]] > 0
+        out[inside] = mask[px[inside, 1], px[inside, 0]] == 255  # as the devkit's MapMask.is_on_mask
         return out.reshape(self.grid.H, self.grid.W)
 
     def map_mask(self, record: dict) -> np.ndarray:
@@ -293,6 +263,9 @@ class NuScenesDataset(WindowDataset):
                 calib = self.tables.by_token["calibrated_sensor"][sd["calibrated_sensor_token"]]
                 ego = pose_from_record(self.tables.by_token["ego_pose"][sd["ego_pose_token"]])
                 K0 = np.asarray(calib["camera_intrinsic"], np.float64)
+                if K0.shape != (3, 3):
+                    raise DatasetError(f"{self.tables.file('calibrated_sensor')}: calibrated_sensor {calib['token']}: "
+                                       f"{ch} has no 3 x 3 camera_intrinsic")  # fmt: skip
                 image, K = self.read_image(sd, K0, cam.height_px, cam.width_px)
                 frame_images.append(image)
                 frame_K.append(K)
@@ -314,13 +287,14 @@ class NuScenesDataset(WindowDataset):
         bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if bgr is None:
             raise DatasetError(f"{path}: cannot read the image of sample_data {sd['token']}")
-        scale = w / bgr.shape[1]
-        rh = int(round(bgr.shape[0] * scale))
-        if (rh, w) != bgr.shape[:2]:
+        h0, w0 = bgr.shape[:2]
+        rh = int(round(h0 * w / w0))
+        if (rh, w) != (h0, w0):
             bgr = cv2.resize(bgr, (w, rh), interpolation=cv2.INTER_AREA)
         top = rh - h
         canvas = bgr[top:] if top >= 0 else np.concatenate([np.zeros((-top, w, 3), bgr.dtype), bgr])
         K = K.copy()
-        K[:2] *= scale
+        K[0] *= w / w0  # each axis by its own factor: rh is rounded
+        K[1] *= rh / h0
         K[1, 2] -= top
         return np.ascontiguousarray(canvas[..., ::-1].transpose(2, 0, 1)), K

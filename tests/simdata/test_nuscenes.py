@@ -4,6 +4,7 @@ computed by hand."""
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -156,6 +157,13 @@ def test_export_refuses_a_folder_in_use(export, tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["out"]  # no partial folder left beside it
     with pytest.raises(ValueError, match="--version"):
         export_nuscenes(data, tmp_path / "new", version="v2.0", progress=False)
+    bad = tmp_path / "bad"  # a copy whose last shard is corrupt: the export fails midway and leaves nothing
+    shutil.copytree(data, bad)
+    last = read_manifest(bad)["episodes"][-1]
+    episode_path(bad, last).write_bytes(b"not a shard")
+    with pytest.raises(DatasetError, match="SHA-256"):
+        export_nuscenes(bad, tmp_path / "half", version="v1.0-mini", progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad", "out"]
     many = [{"index": i, "split": "train"} for i in range(9)]  # v1.0-mini has 8 train scene names
     with pytest.raises(ValueError, match="v1.0-trainval"):
         scene_names(many, "v1.0-mini")
@@ -249,11 +257,22 @@ def test_peers_rule_drops_low_visibility(export):
     t = tables(nusc)
     low = sum(a["visibility_token"] == "1" for a in t["sample_annotation"])
     assert 0 < low < len(t["sample_annotation"])  # the binning gives both kinds
-    pixel = NuScenesDataset(nusc, "train", cameras=False, rule=PIXEL_RULE)
-    peers = NuScenesDataset(nusc, "train", cameras=False)
-    assert sum(len(peers[i]["boxes"]) for i in range(len(peers))) < sum(
-        len(pixel[i]["boxes"]) for i in range(len(pixel))
-    )
+    p = CFG.labels.min_visible_pixels
+
+    def instances(rule):
+        ds = NuScenesDataset(nusc, "train", cameras=False, rule=rule)
+        return sum(len(ds[i]["boxes"]) for i in range(len(ds)))
+
+    assert instances(TargetRule(min_visibility=2, min_points=p)) < instances(TargetRule(min_visibility=1, min_points=p))
+    assert NuScenesDataset(nusc, "train", cameras=False).rule == PIXEL_RULE  # an export reads back by its own rule
+
+
+def test_export_is_deterministic(export, tmp_path):
+    data, nusc = export
+    export_nuscenes(data, tmp_path / "again", version="v1.0-mini", progress=False)
+    for path in sorted(nusc.rglob("*")):
+        if path.is_file():
+            assert path.read_bytes() == (tmp_path / "again" / path.relative_to(nusc)).read_bytes(), path
 
 
 def test_fiptr_trains_on_the_export_without_depth(export, tmp_path):
@@ -282,8 +301,8 @@ def write_miniature(root: Path, *, filename: str | None = None) -> None:
     (root / "maps").mkdir()
     import cv2
 
-    mask = np.zeros((4000, 2000), np.uint8)  # 400 m x 200 m
-    mask[:, 950:1050] = 255
+    mask = np.zeros((4000, 2000), np.uint8)  # 400 m x 200 m; row r is global y = (4000 - r) / 10
+    mask[1701:2101, 950:1000] = 255  # global x in [95, 100), y in [190, 230)
     cv2.imwrite(str(root / "maps" / "m.png"), mask)
     image = np.zeros((100, 200, 3), np.uint8)
     image[:50] = (255, 0, 0)  # blue sky (BGR) on top, to be cropped
@@ -347,10 +366,11 @@ def test_reader_on_a_hand_built_folder(tmp_path):
     # flow at t = 1: every cell of the car points one metre back along x (0.8 cells)
     fg = s["flow_mask"][1]
     np.testing.assert_allclose(s["flow"][1, 0][fg].numpy(), -0.8, atol=1e-5)
-    # drivable: global x in [95, 105) is ego y in [-5, 5) (ego y = -(global x - 100) facing +y)
-    cells_y = -50 + (np.arange(80) + 0.5) * 1.25
-    rows = np.nonzero(s["drivable"][:, 40].numpy())[0]
-    assert np.all(np.abs(cells_y[rows]) < 5.05) and len(rows) == 8
+    # drivable: facing +y from (100, 200), ego y = 100 - global x in (0, 5] (rows 40-43, centres 0.625 .. 4.375)
+    # and ego x = global y - 200 in [-10, 30) (columns 32-63, centres -9.375 .. 29.375)
+    drivable = np.zeros((80, 80), bool)
+    drivable[40:44, 32:64] = True
+    np.testing.assert_array_equal(s["drivable"].numpy(), drivable)
     # the image: 200 px wide to 128 (scale 0.64, 64 rows), its top 16 rows (sky) cropped to 48
     assert s["images"].shape == (3, 6, 3, 48, 128)
     np.testing.assert_allclose(s["intrinsics"][0, 1].numpy(), [[64, 0, 64], [0, 64, 16], [0, 0, 1]], atol=1e-5)
@@ -367,6 +387,39 @@ def test_reader_refuses_paths_that_leave_the_folder(tmp_path):
         ds[0]
 
 
+@pytest.mark.parametrize(
+    ("table", "change", "message"),
+    [
+        ("sample_annotation", lambda rows: rows[0].update(translation=[1.0, 2.0]), "field 'translation'"),
+        ("sample_annotation", lambda rows: rows[0].update(instance_token="gone"), "instance.json does not hold"),
+        ("ego_pose", lambda rows: rows[0].update(rotation=[0, 0, 0, 0]), "quaternion"),
+        ("sample_annotation", lambda rows: rows[0].update(visibility_token="5"), "'1'..'4'"),
+        ("sample", lambda rows: rows[3].update(next="t1"), "loops"),
+    ],
+)
+def test_reader_refuses_broken_tables(tmp_path, table, change, message):
+    write_miniature(tmp_path / "mini")
+    path = tmp_path / "mini" / "v1.0-mini" / f"{table}.json"
+    rows = json.loads(path.read_text())
+    change(rows)
+    path.write_text(json.dumps(rows))
+    with pytest.raises(DatasetError, match=message) as e:
+        NuScenesDataset(tmp_path / "mini", "train", config=CFG)
+    assert f"{table}.json" in str(e.value)
+
+
+def test_reader_refuses_a_map_outside_and_an_unknown_split_scene(tmp_path):
+    write_miniature(tmp_path / "mini")
+    maps = tmp_path / "mini" / "v1.0-mini" / "map.json"
+    maps.write_text(maps.read_text().replace("maps/m.png", "/etc/m.png"))
+    ds = NuScenesDataset(tmp_path / "mini", "train", config=CFG, cameras=False)
+    with pytest.raises(DatasetError, match="map m's filename"):
+        ds[0]
+    (tmp_path / "mini" / "v1.0-mini" / "splits.json").write_text(json.dumps({"train": ["scene-0061", "scene-9999"]}))
+    with pytest.raises(DatasetError, match="scene-9999"):
+        NuScenesDataset(tmp_path / "mini", "train", config=CFG)
+
+
 def test_reader_needs_a_config_for_real_nuscenes(tmp_path):
     write_miniature(tmp_path / "mini")
     with pytest.raises(ValueError, match="--preset"):
@@ -376,11 +429,14 @@ def test_reader_needs_a_config_for_real_nuscenes(tmp_path):
 def test_cli_export_and_eval(export, tmp_path):
     _, nusc = export
     run = [sys.executable, "-m", "fiptr"]
-    out = subprocess.run([*run, "eval", "--data", str(nusc), "--predictor", "constant-velocity", "--out",
-                          str(tmp_path / "cv.json"), "--quiet", "--newborns", "--drop-invisible"],
-                         capture_output=True, text=True)  # fmt: skip
-    assert out.returncode == 0, out.stderr
-    assert json.loads((tmp_path / "cv.json").read_text())["samples"] > 0
+    scores = []
+    for flags in ([], ["--newborns", "--drop-invisible"]):
+        command = [*run, "eval", "--data", str(nusc), "--predictor", "constant-velocity", "--quiet", *flags]
+        out = subprocess.run([*command, "--out", str(tmp_path / "cv.json")], capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+        scores.append(json.loads((tmp_path / "cv.json").read_text()))
+    assert scores[0]["samples"] == scores[1]["samples"] > 0
+    assert scores[1]["vpq_far"] < scores[0]["vpq_far"]  # newborns are what constant velocity cannot predict
     out = subprocess.run([*run, "export-nuscenes", str(nusc), "--out", str(tmp_path / "x")], capture_output=True,
                          text=True)  # fmt: skip
     assert out.returncode == 2 and "manifest" in out.stderr and len(out.stderr.strip().splitlines()) == 1

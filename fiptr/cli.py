@@ -169,7 +169,6 @@ def open_split(args: argparse.Namespace, parser: argparse.ArgumentParser, ckpt: 
     """--split of --data (a generated dataset or a nuScenes-format folder), with images when the checkpoint's
     model reads cameras; a one-line error if it is empty. A nuScenes folder that is not an export takes its grid,
     window and image size from the checkpoint (or --preset)."""
-    from simdata.config import DatasetConfig, from_dict
     from simdata.conventions import LabelConvention
     from simdata.datasets import open_dataset
     from simdata.storage import DatasetError
@@ -178,7 +177,7 @@ def open_split(args: argparse.Namespace, parser: argparse.ArgumentParser, ckpt: 
     convention = LabelConvention(newborns=getattr(args, "newborns", False),
                                  min_visibility=2 if getattr(args, "drop_invisible", False) else 1)  # fmt: skip
     preset = getattr(args, "preset", None) or "small"
-    config = from_dict(DatasetConfig, ckpt.state["data_config"]) if ckpt is not None else DATA_PRESETS[preset]
+    config = ckpt.data if ckpt is not None else DATA_PRESETS[preset]
     try:
         ds = open_dataset(args.data, args.split, config=config, cameras=cameras, convention=convention)
     except (DatasetError, ValueError) as e:
@@ -303,7 +302,7 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from fiptr.train import CHECKPOINT, train
     from simdata.config import apply_overrides
     from simdata.datasets import dataset_kind
-    from simdata.storage import DatasetError
+    from simdata.storage import DatasetError, read_manifest
 
     flags = {"--preset": args.preset, "--input": args.input, "--encoder": args.encoder, "--steps": args.steps}
     try:
@@ -316,7 +315,8 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         else:
             chosen = {k: v for k, v in (("input", args.input), ("encoder", args.encoder)) if v is not None}
             run = resolve_run_config(args.preset or "small", steps=args.steps, sets=args.set, **chosen)
-        dataset_kind(args.data)
+        if dataset_kind(args.data) == "simbev":
+            read_manifest(args.data)  # a broken manifest is a one-line error before any work
     except (ValueError, DatasetError) as e:
         fail(parser, str(e))
     if (args.out / CHECKPOINT).exists() and not args.resume:

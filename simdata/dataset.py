@@ -56,6 +56,12 @@ class WindowDataset(Dataset):
         k, present = self.index[i]
         return self.records[k], present
 
+    def locate(self, i: int) -> tuple[int, int]:
+        """(record, present frame) of sample i; an IndexError out of range."""
+        if not 0 <= i < len(self):
+            raise IndexError(f"sample {i} out of range for {len(self)} samples")
+        return self.index[i]
+
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         return self.get(i, self.epoch)
 
@@ -127,9 +133,7 @@ class SimBEVDataset(WindowDataset):
 
     def get(self, i: int, epoch: int) -> dict[str, torch.Tensor]:
         """Sample i with the augmentation draws of `epoch`."""
-        if not 0 <= i < len(self):
-            raise IndexError(f"sample {i} out of range for {len(self)} samples")
-        k, present = self.index[i]
+        k, present = self.locate(i)
         shard = self.shard(k)
         sample = build_labels(shard, present, self.grid, self.config.labels)
         if not self.convention.is_default:
@@ -140,12 +144,9 @@ class SimBEVDataset(WindowDataset):
         if self.cameras:
             past = range(present - self.config.labels.past_frames + 1, present + 1)
             frames = load_shard(self.paths[k], self.frame_keys, frames=past)
-            images = frames["images"].astype(np.float32)  # (T_in, 6, 3, h, w)
-            if self.augment:
-                images = self._augment(images, np.random.default_rng([self.seed, epoch, i]))
+            rng = np.random.default_rng([self.seed, epoch, i]) if self.augment else None
+            images = normalised_images(frames["images"], rng)
             T_in = images.shape[0]
-            images -= IMAGE_MEAN[:, None, None]  # in place: at `paper` each temporary is 40 MB
-            images /= IMAGE_STD[:, None, None]
             sample["images"] = images
             sample["intrinsics"] = np.repeat(shard["intrinsics"][None], T_in, 0).astype(np.float32)
             sample["cam2ego"] = np.repeat(shard["cam2ego"][None], T_in, 0).astype(np.float32)
@@ -160,16 +161,27 @@ class SimBEVDataset(WindowDataset):
         boxes = transform_boxes(invert_pose(shard["ego_pose"][f]), shard["boxes"][sl])
         return visibility_level(visible_fraction(rig, boxes, shard["box_visible_px"][sl].astype(np.float64)))
 
-    @staticmethod
-    def _augment(images: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Per-camera brightness and contrast jitter plus Gaussian pixel noise; [T, 6, 3, h, w] in 0..255."""
-        T, N = images.shape[:2]
-        gain = rng.uniform(0.8, 1.2, size=(1, N, 1, 1, 1)).astype(np.float32)
-        bias = rng.uniform(-20, 20, size=(1, N, 1, 1, 1)).astype(np.float32)
-        mean = images.mean(axis=(2, 3, 4), keepdims=True)
-        out = (images - mean) * gain + mean + bias
-        out += rng.normal(0.0, 3.0, size=images.shape).astype(np.float32)
-        return np.clip(out, 0.0, 255.0)
+
+def normalised_images(images: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
+    """[T, 6, 3, h, w] images in 0..255 as float32 normalised with ImageNet statistics, after the photometric
+    augmentation drawn from `rng` (none without one)."""
+    images = images.astype(np.float32)
+    if rng is not None:
+        images = augment_images(images, rng)
+    images -= IMAGE_MEAN[:, None, None]  # in place: at `paper` each temporary is 40 MB
+    images /= IMAGE_STD[:, None, None]
+    return images
+
+
+def augment_images(images: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Per-camera brightness and contrast jitter plus Gaussian pixel noise; [T, 6, 3, h, w] in 0..255."""
+    T, N = images.shape[:2]
+    gain = rng.uniform(0.8, 1.2, size=(1, N, 1, 1, 1)).astype(np.float32)
+    bias = rng.uniform(-20, 20, size=(1, N, 1, 1, 1)).astype(np.float32)
+    mean = images.mean(axis=(2, 3, 4), keepdims=True)
+    out = (images - mean) * gain + mean + bias
+    out += rng.normal(0.0, 3.0, size=images.shape).astype(np.float32)
+    return np.clip(out, 0.0, 255.0)
 
 
 def collate(batch: list[dict[str, torch.Tensor]]) -> dict[str, Any]:

@@ -31,7 +31,6 @@ def open_dataset(root: str | Path, split: str, *, config: DatasetConfig | None =
         from simdata.dataset import SimBEVDataset
 
         return SimBEVDataset(root, split, verify=verify, **kwargs)
-    from simdata.nuscenes.export import read_export_record
     from simdata.nuscenes.reader import NuScenesDataset
 
-    return NuScenesDataset(root, split, config=None if read_export_record(Path(root)) else config, **kwargs)
+    return NuScenesDataset(root, split, config=config, **kwargs)

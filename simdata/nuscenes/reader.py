@@ -28,7 +28,7 @@ import torch
 from simdata.cameras import CAMERA_NAMES
 from simdata.config import CLASSES, DatasetConfig, from_dict, to_dict
 from simdata.conventions import LabelConvention, counted_instances
-from simdata.dataset import IMAGE_MEAN, IMAGE_STD, SimBEVDataset, WindowDataset
+from simdata.dataset import WindowDataset, normalised_images
 from simdata.geometry import BEVGrid, invert_pose, pose_matrix, yaw_of
 from simdata.nuscenes.export import EXPORT_RECORD, SPLITS_FILE, read_export_record
 from simdata.nuscenes.schema import (
@@ -84,7 +84,8 @@ class NuScenesDataset(WindowDataset):
         split: "train", "val" or "test": a splits.json beside the tables names its scenes, else the official
             split (v1.0-mini: mini_train, and mini_val for both val and test; v1.0-trainval: train, and val for
             both val and test, as the peers score on val).
-        config: grid, window and image size; an export's default is the config of the dataset it came from.
+        config: grid, window and image size of a folder that is not an export (an export has those of the
+            dataset it came from, whatever is given).
         rule: which present-frame annotations are instances (TargetRule; an export's default is the pixel rule
             of the dataset it came from, another folder's the peers' visibility rule).
         maps_cached: map masks kept decoded (nuScenes has 4, of up to some hundred MB each).
@@ -98,18 +99,19 @@ class NuScenesDataset(WindowDataset):
             raise ValueError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
         self.root = Path(root)
         export = read_export_record(self.root)
-        if config is None:
-            if export is None:
-                raise ValueError(f"{self.root}: a nuScenes folder needs a DatasetConfig (--preset) for its grid, "
-                                 "window and image size")  # fmt: skip
+        if export is not None:
             try:
                 config = from_dict(DatasetConfig, export["config"])
             except (KeyError, ValueError, TypeError) as e:
                 raise DatasetError(f"{self.root / EXPORT_RECORD}: field 'config' is invalid ({e})") from e
+        elif config is None:
+            raise ValueError(f"{self.root}: a nuScenes folder needs a DatasetConfig (--preset) for its grid, "
+                             "window and image size")  # fmt: skip
         if rule is None:
             pixels = TargetRule(min_visibility=1, min_points=config.labels.min_visible_pixels)
             rule = pixels if export is not None else TargetRule()
         self.config, self.grid = config, BEVGrid.from_config(config.grid)
+        self.centres = self.grid.cell_centres().reshape(-1, 2)  # [H W, 2] ego (x, y), where drivable() samples
         self.split, self.cameras, self.augment, self.seed, self.rule = split, cameras, augment, seed, rule
         self.convention = convention or LabelConvention()
         version = find_version(self.root)
@@ -153,8 +155,7 @@ class NuScenesDataset(WindowDataset):
         for s in samples:
             data = t.keyframe_data.get(s["token"], {})
             if LIDAR not in data:
-                raise DatasetError(f"{t.root / t.version}/sample_data.json: sample {s['token']} has no {LIDAR} "
-                                   "keyframe")  # fmt: skip
+                raise DatasetError(f"{t.file('sample_data')}: sample {s['token']} has no {LIDAR} keyframe")
             poses.append(planar(pose_from_record(t.by_token["ego_pose"][data[LIDAR]["ego_pose_token"]])))
             kept = 0
             for a in t.annotations.get(s["token"], []):
@@ -203,9 +204,7 @@ class NuScenesDataset(WindowDataset):
         return float(d[0]), float(d[1])
 
     def get(self, i: int, epoch: int) -> dict[str, torch.Tensor]:
-        if not 0 <= i < len(self):
-            raise IndexError(f"sample {i} out of range for {len(self)} samples")
-        k, present = self.index[i]
+        k, present = self.locate(i)
         scene = self.scenes[k]
         sl = frame_slice(scene, present)
         tracks = select_targets(scene, present, self.grid, scene["seen"][sl])
@@ -225,9 +224,8 @@ class NuScenesDataset(WindowDataset):
         if record is None:
             return np.zeros((self.grid.H, self.grid.W), bool)
         mask = self.map_mask(record)
-        centres = self.grid.cell_centres().reshape(-1, 2)
         P = scene["ego_pose"][present]
-        xy = centres @ P[:2, :2].T + P[:2, 3]
+        xy = self.centres @ P[:2, :2].T + P[:2, 3]
         A = map_pixel_transform(mask.shape[0])
         px = np.round(xy @ A[:2, :2].T + A[:2, 2]).astype(np.int64)
         inside = (px[:, 0] >= 0) & (px[:, 0] < mask.shape[1]) & (px[:, 1] >= 0) & (px[:, 1] < mask.shape[0])
@@ -258,8 +256,8 @@ class NuScenesDataset(WindowDataset):
             for ch in CAMERA_NAMES:
                 sd = self.tables.keyframe_data.get(sample["token"], {}).get(ch)
                 if sd is None:
-                    raise DatasetError(f"{self.tables.root / self.tables.version}/sample_data.json: sample "
-                                       f"{sample['token']} has no {ch} keyframe")  # fmt: skip
+                    raise DatasetError(f"{self.tables.file('sample_data')}: sample {sample['token']} has no {ch} "
+                                       "keyframe")  # fmt: skip
                 calib = self.tables.by_token["calibrated_sensor"][sd["calibrated_sensor_token"]]
                 ego = pose_from_record(self.tables.by_token["ego_pose"][sd["ego_pose_token"]])
                 K0 = np.asarray(calib["camera_intrinsic"], np.float64)
@@ -273,11 +271,8 @@ class NuScenesDataset(WindowDataset):
             images.append(frame_images)
             Ks.append(frame_K)
             cams.append(frame_T)
-        out = np.asarray(images, np.float32)  # (T_in, 6, 3, h, w), 0..255
-        if self.augment:
-            out = SimBEVDataset._augment(out, np.random.default_rng([self.seed, epoch, i]))
-        out -= IMAGE_MEAN[:, None, None]
-        out /= IMAGE_STD[:, None, None]
+        rng = np.random.default_rng([self.seed, epoch, i]) if self.augment else None
+        out = normalised_images(np.asarray(images), rng)  # (T_in, 6, 3, h, w) uint8 in
         return {"images": out, "intrinsics": np.asarray(Ks, np.float32), "cam2ego": np.asarray(cams, np.float32)}
 
     def read_image(self, sd: dict, K: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:

@@ -9,9 +9,11 @@ A run is a `fiptr train` folder (its metrics.jsonl); its name in the pictures is
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import math
 import statistics
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -25,16 +27,69 @@ SMOOTH_STEPS = 250  # the training loss is a mean over this many steps back: one
 
 
 def read_curve(run: Path) -> dict[str, Any]:
-    """metrics.jsonl -> {"train": [step rows], "val": [validation rows], "stopped": row or None, "minutes"}."""
+    """metrics.jsonl -> {"train": [step rows], "val": [validation rows], "stopped": row or None, "minutes" (of
+    training in all), "val_minutes" (the training minutes at each validation)}."""
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line.strip()]
     train = [r for r in rows if "grad_norm" in r]
-    minutes, last = 0.0, 0.0
+    clock, total, last = [], 0.0, 0.0
     for r in train:  # elapsed_s restarts at each --resume
-        minutes += max(r["elapsed_s"] - last, 0) if r["elapsed_s"] >= last else r["elapsed_s"]
+        total += r["elapsed_s"] - last if r["elapsed_s"] >= last else r["elapsed_s"]
         last = r["elapsed_s"]
+        clock.append(total / 60)
+    steps = [r["step"] for r in train]
+    val = [r for r in rows if r.get("split") == "val"]
+    val_minutes = [clock[i - 1] if (i := bisect.bisect_right(steps, r["step"])) else 0.0 for r in val]
     stopped = next((r for r in rows if "stopped" in r), None)
-    return {"train": train, "val": [r for r in rows if r.get("split") == "val"], "stopped": stopped,
-            "minutes": minutes / 60}  # fmt: skip
+    return {"train": train, "val": val, "stopped": stopped, "minutes": total / 60, "val_minutes": val_minutes}
+
+
+def suite_curves(out: Path, records: Sequence[Mapping[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    """Per trained entry of a suite folder `out`, the learning curve of each of its runs with a metrics.jsonl (a
+    copied record's: its source's)."""
+    curves: dict[str, list[dict[str, Any]]] = {}
+    for r in records:
+        if r.get("seed") is None:
+            continue
+        run = out.parent / r["reused_from"] if "reused_from" in r else out / "runs" / r["entry"] / f"seed{r['seed']}"
+        if (run / "metrics.jsonl").is_file():
+            curves.setdefault(r["entry"], []).append(read_curve(run))
+    return curves
+
+
+def against_minutes(curves: dict[str, list[dict[str, Any]]], key: str) -> dict[str, tuple[list[float], list[float]]]:
+    """Per entry: (training minutes, validation `key` in percent) at each validation step that all its runs
+    reached, both the mean over the runs."""
+    out = {}
+    for entry, runs in curves.items():
+        steps = sorted(set.intersection(*({r["step"] for r in c["val"]} for c in runs)))
+        if not steps:
+            continue
+        at = [{r["step"]: (m, r[key]) for r, m in zip(c["val"], c["val_minutes"])} for c in runs]
+        out[entry] = ([statistics.fmean(a[s][0] for a in at) for s in steps],
+                      [100 * statistics.fmean(a[s][1] for a in at) for s in steps])  # fmt: skip
+    return out
+
+
+def write_minutes_plot(stem: Path, curves: dict[str, list[dict[str, Any]]]) -> Path | None:
+    """stem.png (and stem.svg with matplotlib): validation VPQ near and far against training minutes, a line per
+    entry (the mean over its runs); None without any curve."""
+    from benchmarks import figures
+
+    series = {key: against_minutes(curves, key) for key in ("vpq_near", "vpq_far")}
+    if not series["vpq_near"]:
+        return None
+    if figures.have_matplotlib():
+        return figures.save(figures.minutes_figure(series), stem)[0]
+    panels = [lines(f"validation {key[:3].upper()} {key[4:]} (%) vs training minutes", s, 100.0,
+                    ticks=minute_ticks(s)) for key, s in series.items()]  # fmt: skip
+    write_png(stem.with_suffix(".png"), np.hstack(panels))
+    return stem.with_suffix(".png")
+
+
+def minute_ticks(series: dict[str, tuple[list[float], list[float]]]) -> list[float]:
+    top = max(max(xs) for xs, _ in series.values())
+    step = next(s for s in (5, 10, 15, 30, 60, 120, 240, 480, 960) if top / s <= 6)
+    return [float(t) for t in range(0, int(top) + 1, step)]
 
 
 def smoothed_loss(train: list[dict[str, Any]], at: list[int]) -> list[float]:

@@ -54,6 +54,13 @@ def save(fig: Figure, stem: Path) -> list[Path]:
     return written
 
 
+def legend_below(fig: Figure, ax: Any, *, columns: int, row: float) -> None:
+    """The figure's legend (the lines of `ax`) centred below the panels, `row` of the figure's height a row."""
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), columns), frameon=False,
+               bbox_to_anchor=(0.5, -0.02 - row * math.ceil(len(labels) / columns)))  # fmt: skip
+
+
 def horizon_figure(curves: dict[str, dict[str, list[float]]], panels: tuple[tuple[str, str], ...],
                    dt_s: float = 0.5) -> Figure:  # fmt: skip
     """One panel per metric (value in percent against seconds ahead), one line per entry, the legend below."""
@@ -66,9 +73,7 @@ def horizon_figure(curves: dict[str, dict[str, list[float]]], panels: tuple[tupl
             for name, c in curves.items():
                 ax.plot([t * dt_s for t in range(len(c[key]))], c[key], marker="o", markersize=3, label=name)
             ax.set(title=f"{title} (%)", xlabel="seconds ahead", ylim=(0, 100))
-        handles, labels = axes[0].get_legend_handles_labels()
-        fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 4), frameon=False,
-                   bbox_to_anchor=(0.5, -0.02 - 0.06 * math.ceil(len(labels) / 4)))  # fmt: skip
+        legend_below(fig, axes[0], columns=4, row=0.06)
         fig.tight_layout()
     return fig
 
@@ -96,5 +101,43 @@ def learning_figure(curves: dict[str, dict[str, Any]], smoothed: dict[str, tuple
                     ax.axvline(c["stopped"]["best"]["step"], color="grey", linestyle=":", label="best")
                 ax.set(title=f"{name}: validation {label} (%)", xlabel="step", ylim=(0, 100))
                 ax.legend(frameon=False)
+        fig.tight_layout()
+    return fig
+
+
+def scenario_figure(means: dict[str, dict[str, dict[str, float]]], scenarios: list[str], titles: dict[str, str],
+                    labels: list[str]) -> Figure:  # fmt: skip
+    """A panel per metric (2 x 2): a group of bars per scenario (named by `labels`), a bar per entry
+    (means[entry][scenario][key], in percent), the legend below."""
+    from matplotlib.figure import Figure
+
+    with style():
+        fig = Figure(figsize=(10.5, 5.6))
+        axes = fig.subplots(2, 2, sharey=True).ravel()
+        width = 0.8 / max(len(means), 1)
+        for ax, (key, title) in zip(axes, titles.items()):
+            for k, (name, by_scenario) in enumerate(means.items()):
+                xs = [g + (k - (len(means) - 1) / 2) * width for g in range(len(scenarios))]
+                ax.bar(xs, [by_scenario.get(s, {}).get(key, math.nan) for s in scenarios], width, label=name)
+            ax.set_xticks(range(len(scenarios)), labels)
+            ax.set(title=f"{title} (%) by scenario", ylim=(0, 100))
+        legend_below(fig, axes[0], columns=4, row=0.04)
+        fig.tight_layout()
+    return fig
+
+
+def minutes_figure(series: dict[str, dict[str, tuple[list[float], list[float]]]]) -> Figure:
+    """A panel per metric key of `series` (key -> entry -> (training minutes, value in percent)): a line per
+    entry, the legend below."""
+    from matplotlib.figure import Figure
+
+    with style():
+        fig = Figure(figsize=(4.2 * len(series), 3.3))
+        axes = fig.subplots(1, len(series), sharey=True, squeeze=False)[0]
+        for ax, (key, by_entry) in zip(axes, series.items()):
+            for name, (minutes, values) in by_entry.items():
+                ax.plot(minutes, values, marker="o", markersize=3, label=name)
+            ax.set(title=f"validation {key[:3].upper()} {key[4:]} (%)", xlabel="training minutes", ylim=(0, 100))
+        legend_below(fig, axes[0], columns=3, row=0.07)
         fig.tight_layout()
     return fig

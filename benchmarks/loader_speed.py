@@ -3,9 +3,14 @@
     python -m benchmarks.loader_speed --preset small paper        # generates a few episodes of each first
     python -m benchmarks.loader_speed --data data/small            # an existing dataset
 
-Two rows per dataset, measured in the same run: "frames", how SimBEVDataset reads (only a sample's own camera
-frames, storage.FRAME_KEYS), and "whole episode", a loader that inflates every frame of an episode's camera
-arrays to use three (what format version 1 made every loader do).
+Rows per dataset, measured in the same run:
+- "frames": how SimBEVDataset reads (only a sample's own camera frames, storage.FRAME_KEYS; uint8 images, which
+  the model normalises on its device);
+- "frames, augmented": the same with the photometric augmentation of the training split;
+- "frames, float32": images normalised to float32 and depth in float32, in the loader, as samples held them
+  before;
+- "whole episode": also a float32 loader that inflates every frame of an episode's camera arrays to use three
+  (what format version 1 made every loader do).
 """
 
 from __future__ import annotations
@@ -17,20 +22,37 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from simdata.config import preset as data_preset
-from simdata.dataset import SimBEVDataset, collate
+from simdata.dataset import IMAGE_MEAN, IMAGE_STD, SimBEVDataset, collate
 from simdata.generate import generate_dataset
 from simdata.storage import load_shard
 
 
-class WholeEpisodeDataset(SimBEVDataset):
+class Float32Dataset(SimBEVDataset):
+    """Samples as they were before: images normalised to float32 (ImageNet mean and std) and depth in float32, in
+    the loader."""
+
+    def get(self, i: int, epoch: int):  # type: ignore[no-untyped-def]
+        sample = super().get(i, epoch)
+        images = sample["images"].numpy().astype(np.float32)
+        images -= IMAGE_MEAN[:, None, None]
+        images /= IMAGE_STD[:, None, None]
+        return {**sample, "images": torch.from_numpy(images), "depth": sample["depth"].float()}
+
+
+class WholeEpisodeDataset(Float32Dataset):
     """The version-1 read path: the camera arrays of the whole episode are decoded, then sliced."""
 
     def get(self, i: int, epoch: int):  # type: ignore[no-untyped-def]
         k, _ = self.index[i]
         load_shard(self.paths[k], self.frame_keys)  # every frame, thrown away
         return super().get(i, epoch)
+
+
+ROWS = (("frames", SimBEVDataset, False), ("frames, augmented", SimBEVDataset, True),
+        ("frames, float32", Float32Dataset, False), ("whole episode", WholeEpisodeDataset, False))  # fmt: skip
 
 
 def samples_per_s(ds: SimBEVDataset, samples: int, batch_size: int, seed: int = 0) -> float:
@@ -62,8 +84,8 @@ def main(argv: list[str] | None = None) -> int:
         datasets = args.data or [make_dataset(name, Path(tmp), args.episodes) for name in args.preset]
         print("| dataset | images | read | samples/s per worker | ms per sample |\n|---|---|---|---|---|")
         for root in datasets:
-            for label, cls in (("frames", SimBEVDataset), ("whole episode", WholeEpisodeDataset)):
-                ds = cls(root, "train", verify=False)
+            for label, cls, augment in ROWS:
+                ds = cls(root, "train", verify=False, augment=augment)
                 rate = samples_per_s(ds, args.samples, args.batch_size)
                 cam = ds.config.camera
                 print(f"| {root.name} | 6 x {cam.height_px} x {cam.width_px} | {label} | {rate:.1f} | "

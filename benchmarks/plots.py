@@ -1,4 +1,5 @@
-"""A suite's pictures: IoU and VPQ against the prediction horizon (DIR/horizon.png, from the records), and
+"""A suite's pictures: IoU and VPQ against the prediction horizon (DIR/horizon.png, from the records) and by
+scenario (DIR/scenarios.png, where the records have scores by scenario), and
 FipTR against the dense baseline and the ground truth on the same test samples (DIR/qualitative_TRACK.png,
 from the seed-0 checkpoints, where both were trained here); or a run's learning curves.
 
@@ -152,8 +153,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not (args.dir / "results.json").is_file():
         parser.error(f"{args.dir}: neither a suite folder (results.json) nor a run folder (metrics.jsonl)")
+    from benchmarks.scenarios import scenario_scores, write_scenario_bars
+
     records = json.loads((args.dir / "results.json").read_text())["records"]
-    for path in [write_horizon_plot(args.dir, records)] + (write_qualitative(args.dir, args.data, args.samples)
+    bars = write_scenario_bars(args.dir / "scenarios", scenario_scores(records))
+    for path in [write_horizon_plot(args.dir, records), bars] + (write_qualitative(args.dir, args.data, args.samples)
                                                           if args.data else []):  # fmt: skip
         if path:
             print(f"wrote {path}")

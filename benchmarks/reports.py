@@ -53,7 +53,9 @@ def _paper(p: dict[str, float], *keys: str) -> str:
 
 
 def write_reports(out: Path, suite: Suite, records: list[RunRecord]) -> None:
+    from benchmarks.curves import suite_curves, write_minutes_plot
     from benchmarks.plots import write_horizon_plot
+    from benchmarks.scenarios import scenario_scores, scenario_tables, write_scenario_bars
 
     summary = summarise(records)
     write_json_atomic(out / "results.json", {"suite": suite.name, "title": suite.title, "summary": summary,
@@ -79,8 +81,17 @@ def write_reports(out: Path, suite: Suite, records: list[RunRecord]) -> None:
                   "; ".join(f"{e} is `{src}`" for e, src in copies) + "."]  # fmt: skip
     if write_horizon_plot(out, records):
         lines += ["", "![IoU and VPQ against the horizon](horizon.png)"]
+    if write_minutes_plot(out / "learning", suite_curves(out, records)):
+        lines += ["", "![validation VPQ against training minutes, the mean over seeds](learning.png)"]
     lines += [f"![FipTR and the dense baseline, {t}](qualitative_{t}.png)" for t in ("oracle-bev", "cameras")
               if (out / f"qualitative_{t}.png").exists()]  # fmt: skip
+    by_scenario = scenario_scores(records)
+    if by_scenario:
+        lines += ["", "## By scenario", "", "The same test samples split by the scenario of their episode; "
+                  "mean ± std over seeds, percent; the header gives each scenario's test samples.",
+                  *scenario_tables(by_scenario)]  # fmt: skip
+        if write_scenario_bars(out / "scenarios", by_scenario):
+            lines += ["", "![IoU and VPQ by scenario](scenarios.png)"]
     if records:
         lines += ["", f"Machine: {records[-1].get('machine', '?')}."]
     write_text_atomic(out / "RESULTS.md", "\n".join(lines) + "\n")

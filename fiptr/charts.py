@@ -7,7 +7,9 @@ import cv2
 import numpy as np
 
 SIZE = (300, 230)  # (width, height) of one panel
-SERIES = ((31, 119, 180), (214, 39, 40), (44, 160, 44), (148, 103, 189))  # RGB, matplotlib's first four
+# RGB: four of matplotlib's tab10 first (the pictures of up to four series keep them), then its others
+SERIES = ((31, 119, 180), (214, 39, 40), (44, 160, 44), (148, 103, 189), (255, 127, 14), (140, 86, 75),
+          (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))  # fmt: skip
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 BOX = (38, 24, SIZE[0] - 8, SIZE[1] - 34)  # plot area (x0, y0, x1, y1) inside a panel
 

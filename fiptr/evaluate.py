@@ -1,8 +1,9 @@
-"""Scoring predictions over a split: IoU and VPQ in the near (30 m) and far (100 m) ranges, per frame too."""
+"""Scoring predictions over a split: IoU and VPQ in the near (30 m) and far (100 m) ranges, per frame and per
+scenario too."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -51,14 +52,49 @@ class RangeMetrics:
         return out
 
 
+class SplitMetrics:
+    """RangeMetrics over a split, and one per scenario of its samples: `per_scenario` in the result, pooled over
+    each scenario's samples like the whole split's (without the per-frame values), where does each method fail."""
+
+    def __init__(self, grid: BEVGrid) -> None:
+        self.grid = grid
+        self.split = RangeMetrics(grid)
+        self.scenarios: dict[str, RangeMetrics] = {}
+
+    def update(self, pred: np.ndarray, gt: np.ndarray, scenarios: Sequence[str] | None = None) -> None:
+        """pred, gt: instance ids [B, T, H, W]; scenarios: the B samples' scenarios, if known."""
+        self.split.update(pred, gt)
+        for b, name in enumerate(scenarios or ()):
+            self.scenarios.setdefault(name, RangeMetrics(self.grid)).update(pred[b : b + 1], gt[b : b + 1])
+
+    def compute(self) -> dict[str, Any]:
+        out = self.split.compute()
+        if self.scenarios:
+            out["per_scenario"] = {name: {k: v for k, v in m.compute().items() if k != "per_frame"}
+                                   for name, m in sorted(self.scenarios.items())}  # fmt: skip
+        return out
+
+
+def scenarios_of(dataset: Any, count: int | None = None) -> list[str] | None:
+    """The scenario of each of the first `count` (default: all) samples of a WindowDataset; None for any other
+    iterable of samples, whose scenarios are not known."""
+    from simdata.dataset import WindowDataset
+
+    if not isinstance(dataset, WindowDataset):
+        return None
+    return [dataset.scenario(i) for i in range(len(dataset) if count is None else count)]
+
+
 def evaluate(
     samples: Any, predict: Callable[[dict[str, Any]], np.ndarray], grid: BEVGrid, *, progress: bool = True
 ) -> dict[str, Any]:
-    """Run `predict` on every sample of an iterable of unbatched samples and score it against `instance`."""
-    metrics = RangeMetrics(grid)
-    for sample in tqdm(samples, desc="eval", unit="sample", disable=not progress, dynamic_ncols=True):
+    """Run `predict` on every sample of an iterable of unbatched samples and score it against `instance` (per
+    scenario too when `samples` is a dataset)."""
+    metrics = SplitMetrics(grid)
+    scenarios = scenarios_of(samples)
+    for i, sample in enumerate(tqdm(samples, desc="eval", unit="sample", disable=not progress, dynamic_ncols=True)):
         gt = np.asarray(sample["instance"])
-        metrics.update(predict(sample)[None], gt[None])
+        metrics.update(predict(sample)[None], gt[None], None if scenarios is None else scenarios[i : i + 1])
     return metrics.compute()
 
 
@@ -91,10 +127,13 @@ def evaluate_model(
     was_training = model.training
     model.eval()
     dev = torch.device(device)
-    subset = dataset if limit is None else Subset(dataset, range(min(limit, len(dataset))))
+    count = len(dataset) if limit is None else min(limit, len(dataset))
+    subset = dataset if limit is None else Subset(dataset, range(count))
+    scenarios = scenarios_of(dataset, count)
     # its own generator: iterating a DataLoader draws a seed, which must not come from the training RNG
     loader = DataLoader(subset, batch_size=batch_size, collate_fn=collate, generator=torch.Generator())
-    metrics = RangeMetrics(dataset.grid)
+    metrics = SplitMetrics(dataset.grid)
+    done = 0  # samples scored so far: the loader keeps the dataset's order
     detection = DetectionMetrics(len(CLASSES))
     has_boxes = False
     loss_sums: dict[str, float] = {}
@@ -103,11 +142,13 @@ def evaluate_model(
         with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=amp):
             out = model(batch)
         pred = model.instances(out, threshold)
+        n = len(batch["instance"])
         if loss_fn is not None:
-            n = len(batch["instance"])
             for key, value in loss_fn(out, batch).items():
                 loss_sums[key] = loss_sums.get(key, 0.0) + float(value) * n
-        metrics.update(pred.cpu().numpy(), batch["instance"].cpu().numpy())
+        metrics.update(pred.cpu().numpy(), batch["instance"].cpu().numpy(),
+                       None if scenarios is None else scenarios[done : done + n])  # fmt: skip
+        done += n
         if "pred_boxes" in out:  # FipTR's box branch: every query is a detection
             has_boxes = True
             found = decode_detections(out["pred_logits"], out["pred_boxes"])
@@ -119,7 +160,7 @@ def evaluate_model(
     if has_boxes:
         result["detection"] = detection.compute()
     if loss_fn is not None:
-        result["losses"] = {key: total / max(metrics.samples, 1) for key, total in loss_sums.items()}
+        result["losses"] = {key: total / max(done, 1) for key, total in loss_sums.items()}
     return result
 
 
@@ -176,8 +217,10 @@ def draw_predictions(model: InstancePredictionModel, dataset: Any, out: Path, co
 
 
 def format_scores(name: str, r: dict[str, Any]) -> str:
-    """One line of a result's IoU and VPQ, near and far."""
-    return (
-        f"{name:>18}: IoU near {100 * r['iou_near']:5.1f} far {100 * r['iou_far']:5.1f} | "
-        f"VPQ near {100 * r['vpq_near']:5.1f} far {100 * r['vpq_far']:5.1f}  ({r['samples']} samples)"
+    """One line of a result's IoU and VPQ, near and far; a line per scenario below it where it has them."""
+    rows = [(name, r), *r.get("per_scenario", {}).items()]
+    return "\n".join(
+        f"{label:>18}: IoU near {100 * s['iou_near']:5.1f} far {100 * s['iou_far']:5.1f} | "
+        f"VPQ near {100 * s['vpq_near']:5.1f} far {100 * s['vpq_far']:5.1f}  ({s['samples']} samples)"
+        for label, s in rows
     )

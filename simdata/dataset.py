@@ -1,16 +1,21 @@
 """SimBEVDataset: windows of 3 past + 4 future frames cut from the episode shards, as dicts of tensors.
 
-Keys and shapes are DESIGN.md's sample table. Images are normalised with ImageNet statistics; optional
-photometric augmentation (per-camera brightness/contrast and pixel noise) is applied here, at load time,
-never to the stored images.
+Keys and shapes are DESIGN.md's sample table, but images and depth are kept as stored: images uint8 0..255, which
+the model's backbone normalises on its device (ImageNet statistics, IMAGE_MEAN / IMAGE_STD, for the backbone from
+scratch), and depth float16, so a sample is a quarter (a half) of the float32 bytes to convert, stack, pass between
+processes and copy to a GPU. Optional
+photometric augmentation (per-camera brightness/contrast and pixel noise) is applied here, at load time, never to
+the stored images, and rounded back to uint8.
 """
 
 from __future__ import annotations
 
 from collections import OrderedDict
 from pathlib import Path
+from statistics import NormalDist
 from typing import Any
 
+import cv2
 import numpy as np
 import torch
 from torch.utils.data import Dataset
@@ -55,6 +60,10 @@ class WindowDataset(Dataset):
         """The episode record and the present frame index of sample i."""
         k, present = self.index[i]
         return self.records[k], present
+
+    def scenario(self, i: int) -> str:
+        """The scenario of sample i's episode (on nuScenes: its log's location)."""
+        return str(self.records[self.locate(i)[0]]["scenario"])
 
     def locate(self, i: int) -> tuple[int, int]:
         """(record, present frame) of sample i; an IndexError out of range."""
@@ -145,12 +154,12 @@ class SimBEVDataset(WindowDataset):
             past = range(present - self.config.labels.past_frames + 1, present + 1)
             frames = load_shard(self.paths[k], self.frame_keys, frames=past)
             rng = np.random.default_rng([self.seed, epoch, i]) if self.augment else None
-            images = normalised_images(frames["images"], rng)
+            images = camera_images(frames["images"], rng)
             T_in = images.shape[0]
             sample["images"] = images
             sample["intrinsics"] = np.repeat(shard["intrinsics"][None], T_in, 0).astype(np.float32)
             sample["cam2ego"] = np.repeat(shard["cam2ego"][None], T_in, 0).astype(np.float32)
-            sample["depth"] = frames["depth"].astype(np.float32)
+            sample["depth"] = frames["depth"]  # float16 as stored (exact in float32: the depth loss converts it)
         return {key: torch.from_numpy(np.ascontiguousarray(v)) for key, v in sample.items()}
 
     def visibility_levels(self, shard: dict[str, np.ndarray], f: int) -> np.ndarray:
@@ -162,26 +171,33 @@ class SimBEVDataset(WindowDataset):
         return visibility_level(visible_fraction(rig, boxes, shard["box_visible_px"][sl].astype(np.float64)))
 
 
-def normalised_images(images: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
-    """[T, 6, 3, h, w] images in 0..255 as float32 normalised with ImageNet statistics, after the photometric
-    augmentation drawn from `rng` (none without one)."""
-    images = images.astype(np.float32)
-    if rng is not None:
-        images = augment_images(images, rng)
-    images -= IMAGE_MEAN[:, None, None]  # in place: at `paper` each temporary is 40 MB
-    images /= IMAGE_STD[:, None, None]
-    return images
+# N(0, 3) pixel noise by table: the normal distribution's quantiles at the midpoints of 256 equal bins, indexed by
+# one random byte per pixel: a fifth of the time of drawing normals, at `paper`'s 10 M pixels a sample
+NOISE_LEVELS = np.array([NormalDist(0.0, 3.0).inv_cdf((k + 0.5) / 256) for k in range(256)], np.float32)
+
+
+def camera_images(images: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
+    """[T, 6, 3, h, w] uint8 images as a sample holds them: as given, or after the photometric augmentation drawn
+    from `rng`, rounded back to uint8 (its pixel noise has a standard deviation of 3 levels, the rounding's 0.3)."""
+    if rng is None:
+        return images
+    out = augment_images(images, rng)
+    return np.rint(out, out=out).astype(np.uint8)
 
 
 def augment_images(images: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Per-camera brightness and contrast jitter plus Gaussian pixel noise; [T, 6, 3, h, w] in 0..255."""
-    T, N = images.shape[:2]
+    """Per-camera brightness and contrast jitter plus Gaussian pixel noise (NOISE_LEVELS): [T, 6, 3, h, w] uint8 in,
+    float32 in 0..255 out."""
+    N = images.shape[1]
     gain = rng.uniform(0.8, 1.2, size=(1, N, 1, 1, 1)).astype(np.float32)
     bias = rng.uniform(-20, 20, size=(1, N, 1, 1, 1)).astype(np.float32)
-    mean = images.mean(axis=(2, 3, 4), keepdims=True)
-    out = (images - mean) * gain + mean + bias
-    out += rng.normal(0.0, 3.0, size=images.shape).astype(np.float32)
-    return np.clip(out, 0.0, 255.0)
+    mean = images.mean(axis=(2, 3, 4), keepdims=True, dtype=np.float32)
+    out = images.astype(np.float32)
+    out *= gain  # (x - mean) * gain + mean + bias, as x * gain + a per-camera offset
+    out += mean * (1 - gain) + bias
+    draws = np.frombuffer(rng.bytes(images.size), np.uint8).reshape(-1, images.shape[-1])
+    out += cv2.LUT(draws, NOISE_LEVELS).reshape(images.shape)  # OpenCV's table lookup: a third of numpy's time
+    return np.clip(out, 0.0, 255.0, out=out)
 
 
 def collate(batch: list[dict[str, torch.Tensor]]) -> dict[str, Any]:

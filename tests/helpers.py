@@ -61,8 +61,10 @@ def straight_episode(F: int = 8, ego_speed: float = 10.0, car_speed: float = 14.
     return poses, boxes, ids
 
 
-def write_dataset(root: Path, shards: list[dict[str, np.ndarray]], splits: list[str], cfg: DatasetConfig) -> None:
-    """A dataset folder with the given shards and splits, as `fiptr generate` would write it."""
+def write_dataset(root: Path, shards: list[dict[str, np.ndarray]], splits: list[str], cfg: DatasetConfig,
+                  scenarios: list[str] | None = None) -> None:  # fmt: skip
+    """A dataset folder with the given shards and splits (and scenarios: highway by default), as `fiptr generate`
+    would write it."""
     (root / "episodes").mkdir(parents=True)
     records = []
     for i, (arrays, split) in enumerate(zip(shards, splits)):
@@ -72,7 +74,7 @@ def write_dataset(root: Path, shards: list[dict[str, np.ndarray]], splits: list[
             {
                 "index": i,
                 "seed": i,
-                "scenario": "highway",
+                "scenario": scenarios[i] if scenarios else "highway",
                 "split": split,
                 "file": file,
                 "sha256": digest,

@@ -28,7 +28,7 @@ import torch
 from simdata.cameras import CAMERA_NAMES
 from simdata.config import CLASSES, DatasetConfig, from_dict, to_dict
 from simdata.conventions import LabelConvention, counted_instances
-from simdata.dataset import WindowDataset, normalised_images
+from simdata.dataset import WindowDataset, camera_images
 from simdata.geometry import BEVGrid, invert_pose, pose_matrix, yaw_of
 from simdata.nuscenes.export import EXPORT_RECORD, SPLITS_FILE, read_export_record
 from simdata.nuscenes.schema import (
@@ -272,7 +272,7 @@ class NuScenesDataset(WindowDataset):
             Ks.append(frame_K)
             cams.append(frame_T)
         rng = np.random.default_rng([self.seed, epoch, i]) if self.augment else None
-        out = normalised_images(np.asarray(images), rng)  # (T_in, 6, 3, h, w) uint8 in
+        out = camera_images(np.asarray(images), rng)  # (T_in, 6, 3, h, w) uint8
         return {"images": out, "intrinsics": np.asarray(Ks, np.float32), "cam2ego": np.asarray(cams, np.float32)}
 
     def read_image(self, sd: dict, K: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:

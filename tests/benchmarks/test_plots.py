@@ -84,3 +84,65 @@ def test_the_learning_curves_of_a_run_folder(tmp_path, monkeypatch, capsys, matp
     assert all(Path(p).stat().st_size > 1000 for p in wrote)
     with pytest.raises(SystemExit):
         main([str(tmp_path)])  # neither a suite nor a run folder
+
+
+def write_run(run, val_steps, minutes_per_step, resume_at=None, vpq=lambda s: 0.01 * s):
+    """A metrics.jsonl of 10-step logs; elapsed_s restarts at `resume_at` as a resumed run's does."""
+    import json
+
+    run.mkdir(parents=True)
+    rows, start = [], 0
+    for s in range(10, 101, 10):
+        if s == resume_at:
+            start = s - 10
+        rows.append({"step": s, "loss": 1.0, "grad_norm": 1.0, "elapsed_s": 60 * minutes_per_step * (s - start)})
+        if s in val_steps:
+            rows.append({"step": s, "split": "val", "iou_near": 0.5, "iou_far": 0.4, "vpq_near": vpq(s),
+                         "vpq_far": vpq(s) / 2})  # fmt: skip
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
+def test_validations_are_placed_at_the_training_minutes_they_were_reached_across_resumes(tmp_path):
+    from benchmarks.curves import against_minutes, read_curve
+
+    write_run(tmp_path / "a", (50, 100), 0.1, resume_at=60)
+    c = read_curve(tmp_path / "a")
+    assert c["val_minutes"] == pytest.approx([5.0, 10.0]) and c["minutes"] == pytest.approx(10.0)
+    write_run(tmp_path / "b", (50, 100), 0.3, vpq=lambda s: 0.02 * s)
+    series = against_minutes({"e": [c, read_curve(tmp_path / "b")]}, "vpq_near")
+    assert series["e"][0] == pytest.approx([10.0, 20.0])  # the mean over the runs: (5 + 15) / 2, (10 + 30) / 2
+    assert series["e"][1] == pytest.approx([75.0, 150.0])
+
+
+@pytest.mark.parametrize("matplotlib", [True, False])
+def test_a_suite_report_draws_its_runs_learning_curves_against_minutes(tmp_path, monkeypatch, matplotlib):
+    import cv2
+
+    from benchmarks import figures
+    from benchmarks.reports import write_reports
+    from benchmarks.suites import SUITES
+
+    if matplotlib:
+        pytest.importorskip("matplotlib")
+    else:
+        monkeypatch.setattr(figures, "have_matplotlib", lambda: False)
+    out = tmp_path / "suite"
+    write_run(out / "runs" / "fiptr-oracle-bev" / "seed0", (50, 100), 0.1)
+    write_run(tmp_path / "other" / "runs" / "x" / "seed0", (50, 100), 0.2)
+    metrics = {"iou_near": 0.5, "iou_far": 0.4, "vpq_near": 0.3, "vpq_far": 0.2}
+    records = [{"entry": "fiptr-oracle-bev", "track": "oracle-bev", "seed": 0, "metrics": metrics},
+               {"entry": "dense-oracle-bev", "track": "oracle-bev", "seed": 0, "metrics": metrics,
+                "reused_from": "other/runs/x/seed0"},
+               {"entry": "static", "track": "true present", "seed": None, "metrics": metrics}]  # fmt: skip
+    write_reports(out, SUITES["main"], records)
+    assert (
+        "![validation VPQ against training minutes, the mean over seeds](learning.png)"
+        in (out / "RESULTS.md").read_text()
+    )
+    img = cv2.imread(str(out / "learning.png"))
+    assert img is not None and (out / "learning.svg").exists() == matplotlib
+    if not matplotlib:  # both lines, in the first two series colours (BGR on disk)
+        from fiptr.charts import SERIES
+
+        for colour in SERIES[:2]:
+            assert (img == colour[::-1]).all(-1).sum() > 20

@@ -1,10 +1,11 @@
 """The step profiler and the loader benchmark run and report what they claim (no timings are asserted)."""
 
 import pytest
+import torch
 
 from benchmarks import loader_speed, profile_step
 from simdata.config import DATA_PRESETS
-from simdata.dataset import RAGGED_KEYS
+from simdata.dataset import IMAGE_MEAN, IMAGE_STD, RAGGED_KEYS
 
 
 @pytest.fixture(scope="module")
@@ -33,11 +34,16 @@ def test_the_step_profile_names_the_models_parts_and_the_steps_phases(data, tmp_
 
 def test_the_loader_benchmark_reads_frames_and_whole_episodes_alike(data, capsys):
     ds = loader_speed.WholeEpisodeDataset(data, "train", verify=False)
+    old = loader_speed.Float32Dataset(data, "train", verify=False)
     plain = loader_speed.SimBEVDataset(data, "train", verify=False)
-    for i in (0, len(ds) - 1):  # the baseline loads more, not something else
-        a, b = ds[i], plain[i]
-        assert a.keys() == b.keys() and all((a[k] == b[k]).all() for k in a if k not in RAGGED_KEYS)
+    for i in (0, len(ds) - 1):  # the baselines load more, or in float32, not something else
+        a, b, c = ds[i], old[i], plain[i]
+        assert a.keys() == b.keys() == c.keys() and all((a[k] == b[k]).all() for k in a if k not in RAGGED_KEYS)
+        assert all((a[k] == c[k]).all() for k in a if k not in RAGGED_KEYS + ("images",))
+        assert a["images"].dtype == torch.float32 and c["images"].dtype == torch.uint8
+        mean, std = (torch.from_numpy(v)[:, None, None] for v in (IMAGE_MEAN, IMAGE_STD))
+        torch.testing.assert_close(a["images"], (c["images"].float() - mean) / std)
     assert loader_speed.main(["--data", str(data), "--samples", "6", "--batch-size", "3"]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ds |")]
-    assert [row.split(" | ")[2] for row in rows] == ["frames", "whole episode"]
+    assert [row.split(" | ")[2] for row in rows] == ["frames", "frames, augmented", "frames, float32", "whole episode"]
     assert all(float(row.split(" | ")[3]) > 0 for row in rows)

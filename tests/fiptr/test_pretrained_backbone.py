@@ -18,7 +18,6 @@ from fiptr.model.encoder.backbone import PretrainedLite0Backbone
 from fiptr.models import build_model
 from fiptr.train import build_optimizer
 from simdata.config import DATA_PRESETS
-from simdata.dataset import IMAGE_MEAN, IMAGE_STD
 from tests.fiptr.test_encoder import TINY, TINY_GRID, TINY_HW, camera_batch
 
 skimage_data = pytest.importorskip("skimage.data")
@@ -122,17 +121,16 @@ def test_a_missing_weights_package_names_what_to_install(monkeypatch):
         lite.weights_path()
 
 
-def test_folded_batchnorm_gives_the_eval_outputs_and_the_dataset_scaling_is_undone():
+def test_folded_batchnorm_gives_the_eval_outputs_and_uint8_pixels_are_scaled_as_the_weights_expect():
     torch.manual_seed(0)
     plain = lite.EfficientNetLite0()
     lite.load_imagenet_weights(plain)
     backbone = PretrainedLite0Backbone().train()  # folded: training mode changes nothing
     assert not [m for m in backbone.modules() if isinstance(m, torch.nn.BatchNorm2d)]
-    pixels = torch.rand(2, 3, 40, 72) * 255.0
-    dataset_scaled = (pixels - torch.from_numpy(IMAGE_MEAN)[:, None, None]) / torch.from_numpy(IMAGE_STD)[:, None, None]
+    pixels = torch.randint(0, 256, (2, 3, 40, 72), dtype=torch.uint8)  # as the samples hold them
     with torch.no_grad():
-        expected = plain.eval()((pixels - 127.5) / 128.0)
-        got = backbone(dataset_scaled)
+        expected = plain.eval()((pixels.float() - 127.5) / 128.0)
+        got = backbone(pixels)
     assert [tuple(f.shape) for f in got] == [(2, c, -(-40 // s), -(-72 // s)) for c, s in zip(lite.CHANNELS,
                                                                                            (4, 8, 16, 32))]  # fmt: skip
     for e, g in zip(expected, got):
@@ -185,3 +183,21 @@ def test_both_camera_encoders_take_the_pretrained_backbone(kind, cls):
     out["bev"].square().mean().backward()
     assert enc.backbone.trunk.blocks[-1].project[0].weight.grad is not None
     assert RUN_PRESETS["tiny"].model.encoder.backbone == "resnet-scratch"  # the default until it wins
+
+
+def test_the_scratch_backbone_normalises_uint8_pixels_with_imagenets_mean_and_std_on_its_device():
+    from fiptr.model.encoder.backbone import ResNetBackbone
+
+    torch.manual_seed(0)
+    backbone = ResNetBackbone((8, 8, 16, 16), (1, 1, 1, 1)).eval()
+    pixels = torch.randint(0, 256, (2, 3, 32, 48), dtype=torch.uint8)
+    mean = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1) * 255
+    std = torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1) * 255
+    with torch.no_grad():
+        got = backbone(pixels)
+        x = backbone.stem((pixels.float() - mean) / std)
+        for stage in backbone.stages:
+            x = stage(x)
+    torch.testing.assert_close(got[-1], x)
+    with torch.no_grad():  # float pixels in 0..255 are taken alike
+        torch.testing.assert_close(backbone(pixels.float())[-1], x)

@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+import torch
 
 from fiptr.baselines.reference import build_reference_predictor
 from fiptr.evaluate import evaluate
@@ -38,3 +39,52 @@ def test_constant_velocity_is_exact_for_constant_velocity_motion(dataset):
 def test_unknown_predictor():
     with pytest.raises(ValueError, match="unknown predictor"):
         build_reference_predictor("oracle", grid=None, dt_s=0.5)  # type: ignore[arg-type]
+
+
+def test_scores_by_scenario_are_each_scenarios_samples_scored_alone(tmp_path):
+    """A moving car (highway) defeats the static predictor; parked cars (roundabout) do not: the split's scores
+    pool both, and each scenario's are those of a dataset of its episode alone."""
+    cfg = DATA_PRESETS["small"]
+    moving, parked = straight_episode(F=10, car_speed=14.0), straight_episode(F=10, car_speed=0.0)
+    both = tmp_path / "both"
+    write_dataset(both, [make_shard(*moving), make_shard(*parked)], ["test", "test"], cfg, ["highway", "roundabout"])
+    write_dataset(tmp_path / "moving", [make_shard(*moving)], ["test"], cfg)
+    ds = SimBEVDataset(both, "test", cameras=False)
+    assert [ds.scenario(i) for i in range(len(ds))] == ["highway"] * 4 + ["roundabout"] * 4
+    static = build_reference_predictor("static", grid=ds.grid, dt_s=0.5)
+    result = evaluate(ds, static, ds.grid, progress=False)
+    by = result["per_scenario"]
+    assert list(by) == ["highway", "roundabout"] and by["highway"]["samples"] == by["roundabout"]["samples"] == 4
+    assert by["roundabout"]["vpq_far"] == 1.0 and by["roundabout"]["iou_near"] == 1.0
+    alone = evaluate(SimBEVDataset(tmp_path / "moving", "test", cameras=False), static, ds.grid, progress=False)
+    assert {k: by["highway"][k] for k in ("iou_near", "iou_far", "vpq_near", "vpq_far")} == {
+        k: alone[k] for k in ("iou_near", "iou_far", "vpq_near", "vpq_far")
+    }
+    assert by["highway"]["vpq_far"] < result["vpq_far"] < 1.0  # pooled, not an average of ratios, but between
+    assert "per_frame" not in by["highway"]
+
+
+class PresentRepeated(torch.nn.Module):
+    """A stand-in model whose prediction is the present frame's ground truth, repeated over the horizon."""
+
+    def forward(self, batch):
+        return {"instance": batch["instance"]}
+
+    def instances(self, out, threshold):
+        gt = out["instance"]
+        return gt[:, :1].expand_as(gt)
+
+
+def test_a_models_scores_by_scenario_do_not_depend_on_the_batch_size(tmp_path):
+    from fiptr.evaluate import evaluate_model
+
+    cfg = DATA_PRESETS["small"]
+    shards = [make_shard(*straight_episode(F=10, car_speed=v)) for v in (14.0, 0.0, 7.0)]
+    write_dataset(tmp_path, shards, ["val"] * 3, cfg, ["highway", "merge", "highway"])
+    ds = SimBEVDataset(tmp_path, "val", cameras=False)
+    model = PresentRepeated()
+    runs = [evaluate_model(model, ds, batch_size=b, progress=False) for b in (3, 5, 12)]
+    assert all(r["per_scenario"] == runs[0]["per_scenario"] for r in runs)
+    assert runs[0]["per_scenario"]["merge"]["vpq_far"] == 1.0 and runs[0]["per_scenario"]["highway"]["samples"] == 8
+    limited = evaluate_model(model, ds, batch_size=3, limit=5, progress=False)
+    assert {s: r["samples"] for s, r in limited["per_scenario"].items()} == {"highway": 4, "merge": 1}

@@ -24,11 +24,11 @@ def test_sample_keys_and_shapes(dataset_dir):
     s = ds[0]
     H = W = 80
     expected = {
-        "images": ((3, 6, 3, 8, 16), torch.float32),
+        "images": ((3, 6, 3, 8, 16), torch.uint8),
         "intrinsics": ((3, 6, 3, 3), torch.float32),
         "cam2ego": ((3, 6, 4, 4), torch.float32),
         "ego_motion": ((7, 4, 4), torch.float32),
-        "depth": ((3, 6, 8, 16), torch.float32),
+        "depth": ((3, 6, 8, 16), torch.float16),
         "instance": ((5, H, W), torch.int64),
         "flow": ((5, 2, H, W), torch.float32),
         "flow_mask": ((5, H, W), torch.bool),
@@ -42,8 +42,7 @@ def test_sample_keys_and_shapes(dataset_dir):
     for key, (shape, dtype) in expected.items():
         assert tuple(s[key].shape) == shape, key
         assert s[key].dtype == dtype, key
-    # images are normalised: the stored grey 128 maps to (128 - mean) / std
-    assert s["images"][0, 0, 0, 0, 0].item() == pytest.approx((128 - 0.485 * 255) / (0.229 * 255), rel=1e-5)
+    assert (s["images"] == 128).all()  # as stored: the model normalises them
 
 
 def test_labels_only_mode_skips_cameras(dataset_dir):
@@ -65,6 +64,10 @@ def test_augmentation_is_seeded_and_changes_only_images(dataset_dir):
     b = SimBEVDataset(dataset_dir, "train", augment=True, seed=5)
     assert torch.equal(a[1]["images"], b[1]["images"])
     assert not torch.equal(a[1]["images"], plain["images"])
+    assert a[1]["images"].dtype == torch.uint8  # rounded back: the model normalises every sample alike
+    # grey 128 with brightness +-20, contrast around the mean (a no-op on a flat grey) and noise of 3 levels
+    jitter = a[1]["images"].float() - plain["images"].float()
+    assert jitter.abs().max() <= 20 + 6 * 3 and 1.0 < jitter.std() < 20
     a.set_epoch(1)
     assert not torch.equal(a[1]["images"], b[1]["images"])
     assert torch.equal(a[1]["instance"], plain["instance"])
@@ -89,6 +92,5 @@ def test_a_sample_holds_its_own_window_of_camera_frames(tmp_path):
     for i in range(len(ds)):
         _, present = ds.window(i)
         s = ds[i]
-        grey = s["images"][:, 0, 0, 0, 0] * (0.229 * 255) + 0.485 * 255  # undo the normalisation
-        assert grey.round().tolist() == [20.0 * t for t in range(present - 2, present + 1)]
+        assert s["images"][:, 0, 0, 0, 0].tolist() == [20 * t for t in range(present - 2, present + 1)]
         assert s["depth"][:, 0, 0, 0].tolist() == [float(t) for t in range(present - 2, present + 1)]

@@ -374,8 +374,8 @@ def test_reader_on_a_hand_built_folder(tmp_path):
     # the image: 200 px wide to 128 (scale 0.64, 64 rows), its top 16 rows (sky) cropped to 48
     assert s["images"].shape == (3, 6, 3, 48, 128)
     np.testing.assert_allclose(s["intrinsics"][0, 1].numpy(), [[64, 0, 64], [0, 64, 16], [0, 0, 1]], atol=1e-5)
-    sky = s["images"][0, 1, 2, :16].mean(), s["images"][0, 1, 2, 24:].mean()  # blue channel: top rows still sky
-    assert sky[0] > 1.0 > sky[1]
+    sky = s["images"][0, 1, 2, :16].float().mean(), s["images"][0, 1, 2, 24:].float().mean()  # blue: top rows sky
+    assert sky[0] > 160 > sky[1]
     np.testing.assert_allclose(s["cam2ego"][0, 1, :3, 3].numpy(), [0, 0, 1.5], atol=1e-6)
     assert "depth" not in s
 

@@ -51,8 +51,9 @@ class BasicBlock(nn.Module):
 
 
 class ImageBackbone(nn.Module):
-    """What the camera encoders know of a backbone: forward(images [B, 3, h, w]) -> maps at STRIDES, of widths
-    `channels`; `pretrained` says its weights start from pretraining (the run layer trains those at
+    """What the camera encoders know of a backbone: forward(images [B, 3, h, w], 0..255, uint8 as the samples hold
+    them or float) -> maps at STRIDES, of widths `channels`; each backbone normalises its input as its weights
+    expect, on the device. `pretrained` says its weights start from pretraining (the run layer trains those at
     train.backbone_lr_mult times the learning rate: InstancePredictionModel.pretrained_parameters)."""
 
     channels: tuple[int, ...]
@@ -66,11 +67,17 @@ class ResNetBackbone(ImageBackbone):
         channels: the four stage widths; the stem has the first.
         blocks: BasicBlocks per stage.
 
-    forward: images [B, 3, h, w] -> list of four maps [B, channels[i], ceil(h / s), ceil(w / s)], s = 4, 8, 16, 32.
+    forward: images [B, 3, h, w] in 0..255, normalised with ImageNet's mean and std (simdata.dataset.IMAGE_MEAN,
+    IMAGE_STD) -> list of four maps [B, channels[i], ceil(h / s), ceil(w / s)], s = 4, 8, 16, 32.
     """
+
+    mean: torch.Tensor
+    std: torch.Tensor
 
     def __init__(self, channels: tuple[int, ...], blocks: tuple[int, ...]) -> None:
         super().__init__()
+        self.register_buffer("mean", torch.from_numpy(IMAGE_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.from_numpy(IMAGE_STD).view(1, 3, 1, 1), persistent=False)
         if len(channels) != len(STRIDES) or len(blocks) != len(STRIDES):
             raise ValueError(f"the backbone has {len(STRIDES)} stages (strides {STRIDES}), got {len(channels)} widths")
         if min(blocks) < 1:
@@ -94,7 +101,7 @@ class ResNetBackbone(ImageBackbone):
         self.stages = nn.ModuleList(stages)
 
     def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
-        x = self.stem(images)
+        x = self.stem((images.float() - self.mean) / self.std)
         feats = []
         for stage in self.stages:
             x = stage(x)
@@ -110,8 +117,8 @@ def build_backbone(cfg: EncoderConfig) -> ImageBackbone:
 
 
 class PretrainedLite0Backbone(ImageBackbone):
-    """EfficientNet-Lite0 with its ImageNet weights, for the dataset's images (normalised with ImageNet's mean and
-    std, simdata.dataset), which it rescales to the weights' (x - 127.5) / 128 by one fixed affine map.
+    """EfficientNet-Lite0 with its ImageNet weights, for the dataset's images in 0..255, which it scales as the
+    weights expect: (x - 127.5) / 128 (efficientnet.INPUT_MEAN, INPUT_STD).
 
     Args:
         frozen_bn: keep ImageNet's BatchNorm statistics (as detection and BEV models fine-tune a pretrained
@@ -127,8 +134,8 @@ class PretrainedLite0Backbone(ImageBackbone):
 
     pretrained = True
     channels = lite.CHANNELS
-    scale: torch.Tensor
-    shift: torch.Tensor
+    mean: torch.Tensor
+    std: torch.Tensor
 
     def __init__(self, *, frozen_bn: bool = True, frozen_stages: int = 0, load_weights: bool = True) -> None:
         super().__init__()
@@ -139,11 +146,8 @@ class PretrainedLite0Backbone(ImageBackbone):
             lite.fold_batchnorm(self.trunk)
         self.frozen_stages = frozen_stages
         self.frozen = self.trunk.freeze(frozen_stages)
-        mean, std = torch.tensor(lite.INPUT_MEAN), torch.tensor(lite.INPUT_STD)
-        scale = torch.from_numpy(IMAGE_STD) / std  # pixels = x * IMAGE_STD + IMAGE_MEAN
-        shift = (torch.from_numpy(IMAGE_MEAN) - mean) / std
-        self.register_buffer("scale", scale.view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("shift", shift.view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("mean", torch.tensor(lite.INPUT_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(lite.INPUT_STD).view(1, 3, 1, 1), persistent=False)
 
     def train(self, mode: bool = True) -> PretrainedLite0Backbone:
         super().train(mode)
@@ -152,7 +156,7 @@ class PretrainedLite0Backbone(ImageBackbone):
         return self
 
     def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
-        return self.trunk(images * self.scale + self.shift, frozen_stages=self.frozen_stages)
+        return self.trunk((images.float() - self.mean) / self.std, frozen_stages=self.frozen_stages)
 
 
 def feature_size(image_hw: tuple[int, int], stride: int) -> tuple[int, int]:

@@ -49,8 +49,8 @@ class CameraBEVEncoder(nn.Module):
         self.bev_encoder = BEVResidualEncoder(embed_dim)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Reads batch "images" [B, T_in, N, 3, h, w], "intrinsics" [B, T_in, N, 3, 3], "cam2ego" [B, T_in, N, 4, 4]
-        and "ego_motion" [B, >= T_in, 4, 4] (the first T_in entries are t = -T_in + 1..0).
+        """Reads batch "images" [B, T_in, N, 3, h, w] (uint8 0..255), "intrinsics" [B, T_in, N, 3, 3], "cam2ego"
+        [B, T_in, N, 4, 4] and "ego_motion" [B, >= T_in, 4, 4] (the first T_in entries are t = -T_in + 1..0).
 
         Returns:
             "bev": F0 [B, embed_dim, H, W] in the present ego frame.

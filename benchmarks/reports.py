@@ -83,8 +83,9 @@ def write_reports(out: Path, suite: Suite, records: list[RunRecord]) -> None:
         lines += ["", "![IoU and VPQ against the horizon](horizon.png)"]
     if write_minutes_plot(out / "learning", suite_curves(out, records)):
         lines += ["", "![validation VPQ against training minutes, the mean over seeds](learning.png)"]
-    lines += [f"![FipTR and the dense baseline, {t}](qualitative_{t}.png)" for t in ("oracle-bev", "cameras")
-              if (out / f"qualitative_{t}.png").exists()]  # fmt: skip
+    qualitative = [f"![FipTR and the dense baseline, {t}](qualitative_{t}.png)" for t in ("oracle-bev", "cameras")
+                   if (out / f"qualitative_{t}.png").exists()]  # fmt: skip
+    lines += [""] + qualitative if qualitative else []
     by_scenario = scenario_scores(records)
     if by_scenario:
         lines += ["", "## By scenario", "", "The same test samples split by the scenario of their episode; "

@@ -82,7 +82,9 @@ def with_reference(result: dict[str, Any], reference: dict[str, Any]) -> dict[st
 
 
 def reference_dtype(amp: str) -> torch.dtype:
-    return torch.bfloat16 if amp == "bf16" else torch.float32
+    """The matmul reference's dtype for rows run with `train.amp = amp` here: bf16 where they autocast to it (for
+    "auto": where this CPU multiplies bf16 natively, fiptr.precision), else fp32."""
+    return torch.bfloat16 if uses_bf16(amp, "cpu") else torch.float32
 
 
 def timed(fn: Any, repeats: int, device: torch.device | None = None) -> float:
@@ -150,7 +152,7 @@ def measure(run: RunConfig, data: Path, batch_size: int, steps: int, device: str
         "model": run.model.kind,
         "input": run.model.encoder.input,
         "encoder": run.model.encoder.kind if cameras else "oracle",
-        "amp": run.train.amp,
+        "amp": "bf16" if amp else "fp32",  # what ran: train.amp = auto resolves per machine
         "params_M": sum(p.numel() for p in model.parameters()) / 1e6,
         "train_samples_per_s": batch_size / step_s,
         "latency_ms": {k: 1e3 * v for k, v in stages.items()},
@@ -200,7 +202,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, required=True)
     parser.add_argument("--preset", choices=sorted(RUN_PRESETS), default="small")
-    parser.add_argument("--amp", nargs="*", default=["bf16"], choices=["none", "bf16"])
+    parser.add_argument(
+        "--amp",
+        nargs="*",
+        default=["auto"],
+        choices=["auto", "none", "bf16"],
+        help="train.amp of the rows (auto, the presets': bf16 only where the hardware has it)",
+    )
     parser.add_argument("--batch-size", type=int)
     parser.add_argument("--steps", type=int, default=3)
     parser.add_argument("--one", action="store_true", help="measure one configuration here and print its JSON")

@@ -105,7 +105,9 @@ def write_speed_report(out: Path, records: list[dict[str, Any]]) -> None:
     models = [r for r in records if r["kind"] == "model"]
     gens = [r for r in records if r["kind"] == "generator"]
     lines = ["# Speed and memory", "", "`fiptr-bench --suite speed`: one sample per forward pass for the latencies, "
-             "the preset's batch for training; bf16 autocast; each model row in its own process.", "",
+             "the preset's batch for training; the presets' precision (`train.amp=auto`: bf16 autocast where the "
+             "hardware multiplies bf16 natively, else fp32; the amp column says which ran); each model row in its "
+             "own process.", "",
              *table_header(), *[table_row(r["entry"], r) for r in models], "",
              "| generator scenario | simulate ms/frame | render ms/frame | write ms/frame | labels ms/sample | "
              "frames/s/core |", "|---|---|---|---|---|---|",

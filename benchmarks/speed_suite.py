@@ -21,10 +21,9 @@ def run_speed_suite(*, preset: str, out: Path, data: Path | None, progress: bool
                     scenarios: tuple[str, ...] | None = None, frames: int = 20, report_only: bool = False,
                     matmul_sizes: tuple[int, ...] | None = None,
                     on_record: Callable[[str], None] | None = None) -> list[dict[str, Any]]:  # fmt: skip
-    """Measure (or resume measuring) every row and scenario; the bf16 matmul reference is measured once per call,
-    before the first row that needs it. `on_record(message)` after each new record, as in `run_suite`."""
-    import torch
-
+    """Measure (or resume measuring) every row and scenario; the matmul reference (bf16 or fp32, as the rows run) is
+    measured once per call, before the first row that needs it. `on_record(message)` after each new record, as in
+    `run_suite`."""
     from benchmarks import generation_speed, model_speed
     from benchmarks.model_speed import MATMUL_SIZES
     from simdata.config import SCENARIOS
@@ -47,8 +46,10 @@ def run_speed_suite(*, preset: str, out: Path, data: Path | None, progress: bool
         assert data is not None
         if kind == "model":
             row, input_, overrides = job  # type: ignore[misc]
-            result = model_speed.measure_in_child(data, preset, input_, "bf16", overrides, steps)
-            reference = reference or model_speed.matmul_flops_per_s(torch.bfloat16, matmul_sizes or MATMUL_SIZES)
+            # the presets' precision (bf16 where the hardware multiplies it natively), the reference in the same
+            result = model_speed.measure_in_child(data, preset, input_, "auto", overrides, steps)
+            reference = reference or model_speed.matmul_flops_per_s(model_speed.reference_dtype("auto"),
+                                                                    matmul_sizes or MATMUL_SIZES)  # fmt: skip
             record = {"entry": row, "kind": "model", "overrides": list(overrides),
                       **model_speed.with_reference(result, reference)}  # fmt: skip
         else:

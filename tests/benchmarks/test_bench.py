@@ -228,17 +228,22 @@ def test_speed_suite_measures_each_row_and_resumes(data, tmp_path, monkeypatch):
     rows = (("fiptr", "oracle-bev", ()), ("dense (bevdet4d)", "cameras", ("model.kind=dense",)))
     kw = {"preset": "tiny", "out": tmp_path, "data": data, "progress": False, "rows": rows,
           "steps": 1, "scenarios": ("highway",), "frames": 8, "matmul_sizes": (128, 256)}  # fmt: skip
+    from fiptr.precision import uses_bf16
+
+    bf16 = uses_bf16("auto", "cpu")  # the presets' precision: bf16 only where this CPU multiplies it natively
     records = run_speed_suite(**kw)
     assert [r["entry"] for r in records] == ["fiptr", "dense (bevdet4d)", "generator highway"]
     for r in records[:2]:
         assert r["train_samples_per_s"] > 0 and r["params_M"] > 0 and r["gflops_per_sample"] > 0
         assert all(math.isfinite(v) and v > 0 for v in r["latency_ms"].values())
         assert 0 < r["fraction_of_matmul"] < 1 and r["peak_rss_MiB"] > 50
-        assert r["matmul_n"] in (128, 256) and r["matmul_dtype"] == "bfloat16"
+        assert r["matmul_n"] in (128, 256) and r["matmul_dtype"] == ("bfloat16" if bf16 else "float32")
+        assert r["amp"] == ("bf16" if bf16 else "fp32")
         assert r["fraction_of_matmul"] == pytest.approx(r["achieved_gflops_per_s"] / r["matmul_gflops_per_s"])
     assert records[1]["model"] == "dense" and records[1]["input"] == "cameras" and records[2]["fps"] > 0
     report = (tmp_path / "RESULTS.md").read_text()
-    assert "| dense (bevdet4d) | cameras | bf16 |" in report and "bfloat16 matmul reference" in report
+    assert f"| dense (bevdet4d) | cameras | {records[1]['amp']} |" in report
+    assert f"{records[1]['matmul_dtype']} matmul reference" in report
     monkeypatch.setattr("benchmarks.model_speed.measure_in_child", lambda *a, **k: pytest.fail("re-measured"))
     assert run_speed_suite(**kw) == records
     (tmp_path / "runs" / "fiptr" / "record.json").unlink()

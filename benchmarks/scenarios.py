@@ -65,8 +65,8 @@ def scenario_tables(scores: Scores) -> list[str]:
         return []
     order, samples = scenario_order(scores), samples_of(scores)
     lines: list[str] = []
-    for metric in ("vpq", "iou"):
-        head = f"| {metric.upper()} near / far | " + " | ".join(f"{s} ({samples[s]})" for s in order) + " |"
+    for metric, label in (("vpq", "VPQ"), ("iou", "IoU")):
+        head = f"| {label} near / far | " + " | ".join(f"{s} ({samples[s]})" for s in order) + " |"
         lines += ["", head, "|" + "---|" * (len(order) + 1)]
         for entry, by_scenario in scores.items():
             cells = [f"{_cell(by_scenario[s][f'{metric}_near'])} / {_cell(by_scenario[s][f'{metric}_far'])}"

@@ -32,7 +32,7 @@ def test_scores_are_each_runs_value_in_percent_and_the_tables_show_mean_and_spre
     vpq = lines.index("| VPQ near / far | highway (10) | roundabout (10) | Boston (10) |")
     assert lines[vpq + 2] == "| fiptr | 70.0 ± 0.0 / 60.0 ± 0.0 | 40.0 ± 14.1 / 30.0 ± 14.1 | – |"
     assert lines[vpq + 3] == "| constant-velocity | 100.0 / 90.0 | – | 10.0 / 10.0 |"
-    iou = lines.index("| IOU near / far | highway (10) | roundabout (10) | Boston (10) |")
+    iou = lines.index("| IoU near / far | highway (10) | roundabout (10) | Boston (10) |")
     assert lines[iou + 2] == "| fiptr | 90.0 ± 0.0 / 80.0 ± 0.0 | 60.0 ± 14.1 / 50.0 ± 14.1 | – |"
     assert scenario_tables({}) == []
 

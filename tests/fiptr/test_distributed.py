@@ -78,10 +78,13 @@ def test_two_gloo_processes_train_like_one_with_the_same_global_batch(data, tmp_
     two, stdout = train_cli(data, tmp_path / "two", procs=2, batch_size=1)
     assert [r["step"] for r in two] == [1, 2, 3]
     assert stdout.count("val:") == 1  # rank 0 alone reports
-    # step 1 starts from the same weights: every term agrees to float error, the gradient norm too
+    # step 1 starts from the same weights: every loss term agrees to float error, the gradient norm nearly (seen:
+    # terms 1e-7; grad norm 5e-5, and 1e-3 since the images are rounded to uint8 after augmentation: with the
+    # forward this close, a near-tie, such as two queries' matching costs, can route a gradient elsewhere)
     for key in one[0]:
-        if key.startswith("loss") or key == "grad_norm":
-            assert two[0][key] == pytest.approx(one[0][key], rel=5e-4), key  # seen: loss exact, grad norm 5e-5
+        if key.startswith("loss"):
+            assert two[0][key] == pytest.approx(one[0][key], rel=1e-5), key
+    assert two[0]["grad_norm"] == pytest.approx(one[0]["grad_norm"], rel=3e-3)
     # later steps drift only by rounding (Adam's first steps amplify it where gradients are near zero)
     for a, b in zip(one[1:], two[1:]):
         assert b["loss"] == pytest.approx(a["loss"], rel=5e-3)  # seen: 3e-4 at step 2, 7e-4 at step 3

@@ -20,8 +20,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from benchmarks.plots import PALETTE
 from benchmarks.records import METRIC_KEYS
+from fiptr.charts import SERIES
 from simdata.config import SCENARIOS
 from simdata.show import write_png
 from simdata.storage import write_text_atomic
@@ -82,7 +82,7 @@ def means(scores: Scores) -> dict[str, dict[str, dict[str, float]]]:
 def bars_picture(scores: Scores, size: tuple[int, int] = (420, 250)) -> np.ndarray:
     """OpenCV: four panels (IoU / VPQ, near / far), a group of bars per scenario, a bar per entry, and a legend."""
     order, mean = scenario_order(scores), means(scores)
-    colours = [tuple(int(c) for c in PALETTE[i % len(PALETTE)]) for i in range(len(scores))]
+    colours = [SERIES[i % len(SERIES)] for i in range(len(scores))]
     w, h = size
     x0, x1, y0, y1 = 30, w - 6, 22, h - 24
     panels = []

@@ -2,10 +2,11 @@
 
 import json
 
+import numpy as np
 import pytest
 
-from benchmarks.plots import PALETTE
 from benchmarks.scenarios import bars_picture, main, scenario_order, scenario_scores, scenario_tables
+from fiptr.charts import SERIES
 
 
 def record(entry, by_scenario, samples=10):
@@ -51,7 +52,7 @@ def test_the_bars_are_as_tall_as_the_scores_in_each_entrys_colour():
         return cols.max() / (bottom - top)
 
     iou_near, iou_far = img[:h, :w], img[:h, w:]
-    a, b = PALETTE[0], PALETTE[1]
+    a, b = np.array(SERIES[0]), np.array(SERIES[1])
     assert height(iou_near, a) == pytest.approx(1.0, abs=0.02) and height(iou_near, b) == pytest.approx(0.5, abs=0.02)
     assert height(iou_far, a) == pytest.approx(0.5, abs=0.02) and height(iou_far, b) == pytest.approx(1.0, abs=0.02)
     assert height(img[h : 2 * h, :w], a) < 0.02  # VPQ 0: no bar

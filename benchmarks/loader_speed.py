@@ -84,6 +84,8 @@ def main(argv: list[str] | None = None) -> int:
         datasets = args.data or [make_dataset(name, Path(tmp), args.episodes) for name in args.preset]
         print("| dataset | images | read | samples/s per worker | ms per sample |\n|---|---|---|---|---|")
         for root in datasets:
+            for path in SimBEVDataset(root, "train", verify=False).paths:  # into the OS file cache, so that the
+                path.read_bytes()  # first row does not pay for the disk the later rows find cached
             for label, cls, augment in ROWS:
                 ds = cls(root, "train", verify=False, augment=augment)
                 rate = samples_per_s(ds, args.samples, args.batch_size)

@@ -217,8 +217,9 @@ def draw_predictions(model: InstancePredictionModel, dataset: Any, out: Path, co
 
 
 def format_scores(name: str, r: dict[str, Any]) -> str:
-    """One line of a result's IoU and VPQ, near and far; a line per scenario below it where it has them."""
-    rows = [(name, r), *r.get("per_scenario", {}).items()]
+    """One line of a result's IoU and VPQ, near and far; a line per scenario below it where it has two or more."""
+    by_scenario = r.get("per_scenario", {})
+    rows = [(name, r), *(by_scenario.items() if len(by_scenario) > 1 else ())]
     return "\n".join(
         f"{label:>18}: IoU near {100 * s['iou_near']:5.1f} far {100 * s['iou_far']:5.1f} | "
         f"VPQ near {100 * s['vpq_near']:5.1f} far {100 * s['vpq_far']:5.1f}  ({s['samples']} samples)"

@@ -88,3 +88,12 @@ def test_a_models_scores_by_scenario_do_not_depend_on_the_batch_size(tmp_path):
     assert runs[0]["per_scenario"]["merge"]["vpq_far"] == 1.0 and runs[0]["per_scenario"]["highway"]["samples"] == 8
     limited = evaluate_model(model, ds, batch_size=3, limit=5, progress=False)
     assert {s: r["samples"] for s, r in limited["per_scenario"].items()} == {"highway": 4, "merge": 1}
+
+
+def test_the_printout_has_a_line_per_scenario_only_where_there_are_two_or_more():
+    from fiptr.evaluate import format_scores
+
+    r = {"iou_near": 0.5, "iou_far": 0.4, "vpq_near": 0.3, "vpq_far": 0.2, "samples": 6}
+    assert len(format_scores("cv", {**r, "per_scenario": {"highway": r}}).splitlines()) == 1
+    lines = format_scores("cv", {**r, "per_scenario": {"exit": {**r, "vpq_near": 0.9}, "highway": r}}).splitlines()
+    assert len(lines) == 3 and lines[1].split(":")[0].strip() == "exit" and "VPQ near  90.0" in lines[1]

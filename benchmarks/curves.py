@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.records import METRIC_TITLES, trained_in
 from fiptr.charts import lines
 from simdata.show import write_png
 from simdata.storage import write_text_atomic
@@ -50,7 +51,7 @@ def suite_curves(out: Path, records: Sequence[Mapping[str, Any]]) -> dict[str, l
     for r in records:
         if r.get("seed") is None:
             continue
-        run = out.parent / r["reused_from"] if "reused_from" in r else out / "runs" / r["entry"] / f"seed{r['seed']}"
+        run = trained_in(out, r)
         if (run / "metrics.jsonl").is_file():
             curves.setdefault(r["entry"], []).append(read_curve(run))
     return curves
@@ -79,8 +80,8 @@ def write_minutes_plot(stem: Path, curves: dict[str, list[dict[str, Any]]]) -> P
     if not series["vpq_near"]:
         return None
     if figures.have_matplotlib():
-        return figures.save(figures.minutes_figure(series), stem)[0]
-    panels = [lines(f"validation {key[:3].upper()} {key[4:]} (%) vs training minutes", s, 100.0,
+        return figures.save(figures.minutes_figure(series, METRIC_TITLES), stem)[0]
+    panels = [lines(f"validation {METRIC_TITLES[key]} (%) vs training minutes", s, 100.0,
                     ticks=minute_ticks(s)) for key, s in series.items()]  # fmt: skip
     write_png(stem.with_suffix(".png"), np.hstack(panels))
     return stem.with_suffix(".png")

@@ -126,9 +126,9 @@ def scenario_figure(means: dict[str, dict[str, dict[str, float]]], scenarios: li
     return fig
 
 
-def minutes_figure(series: dict[str, dict[str, tuple[list[float], list[float]]]]) -> Figure:
-    """A panel per metric key of `series` (key -> entry -> (training minutes, value in percent)): a line per
-    entry, the legend below."""
+def minutes_figure(series: dict[str, dict[str, tuple[list[float], list[float]]]], titles: dict[str, str]) -> Figure:
+    """A panel per metric key of `series` (key -> entry -> (training minutes, value in percent)), titled by
+    `titles`: a line per entry, the legend below."""
     from matplotlib.figure import Figure
 
     with style():
@@ -137,7 +137,7 @@ def minutes_figure(series: dict[str, dict[str, tuple[list[float], list[float]]]]
         for ax, (key, by_entry) in zip(axes, series.items()):
             for name, (minutes, values) in by_entry.items():
                 ax.plot(minutes, values, marker="o", markersize=3, label=name)
-            ax.set(title=f"validation {key[:3].upper()} {key[4:]} (%)", xlabel="training minutes", ylim=(0, 100))
+            ax.set(title=f"validation {titles[key]} (%)", xlabel="training minutes", ylim=(0, 100))
         legend_below(fig, axes[0], columns=3, row=0.07)
         fig.tight_layout()
     return fig

@@ -21,12 +21,13 @@ from typing import Any
 import cv2
 import numpy as np
 
+from benchmarks.records import METRIC_TITLES, RECORD, load_record, trained_in
 from simdata.show import write_png
 
 # matplotlib's tab10 (RGB): distinct on white, where golden-angle hues put the 6th line beside the 1st
 PALETTE = np.array([(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
                     (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)], np.uint8)  # fmt: skip
-PANELS = (("iou_near", "IoU near"), ("iou_far", "IoU far"), ("vpq_near", "VPQ near"), ("vpq_far", "VPQ far"))
+PANELS = tuple(METRIC_TITLES.items())
 
 
 def horizon_curves(records: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, list[float]]]:
@@ -92,14 +93,9 @@ def write_horizon_plot(out: Path, records: Sequence[Mapping[str, Any]]) -> Path 
 
 def seed0_checkpoint(out: Path, entry: str) -> Path:
     """The checkpoint of `entry`'s seed-0 run in the suite folder `out`, or of the run it was copied from."""
-    import json
-
     run = out / "runs" / entry / "seed0"
-    record = run / "record.json"
-    if not (run / "checkpoint.pt").exists() and record.exists():
-        source = json.loads(record.read_text()).get("reused_from")
-        if source:
-            run = out.parent / source
+    if not (run / "checkpoint.pt").exists() and (run / RECORD).exists():
+        run = trained_in(out, load_record(run / RECORD))
     return run / "checkpoint.pt"
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypedDict
 
@@ -13,6 +14,7 @@ from benchmarks.suites import Entry, Suite
 
 RECORD = "record.json"
 METRIC_KEYS = ("iou_near", "iou_far", "vpq_near", "vpq_far")
+METRIC_TITLES = {"iou_near": "IoU near", "iou_far": "IoU far", "vpq_near": "VPQ near", "vpq_far": "VPQ far"}
 
 
 class RunRecord(TypedDict, total=False):
@@ -55,6 +57,14 @@ def require_runs(out: Path) -> None:
 
 def run_dir(out: Path, entry: Entry, seed: int | None) -> Path:
     return out / "runs" / entry.name / (f"seed{seed}" if seed is not None else "")
+
+
+def trained_in(out: Path, record: Mapping[str, Any]) -> Path:
+    """The folder that trained a record's run (its checkpoint and metrics.jsonl): out/runs/ENTRY/seedK, or for a
+    copy its source's (reused_from is relative to the suites' parent folder)."""
+    if "reused_from" in record:
+        return out.parent / record["reused_from"]
+    return out / "runs" / record["entry"] / f"seed{record['seed']}"
 
 
 def load_record(path: Path) -> RunRecord:

@@ -20,13 +20,12 @@ from typing import Any
 import cv2
 import numpy as np
 
-from benchmarks.records import METRIC_KEYS
+from benchmarks.records import METRIC_KEYS, METRIC_TITLES
 from fiptr.charts import SERIES
 from simdata.config import SCENARIOS
 from simdata.show import write_png
 from simdata.storage import write_text_atomic
 
-TITLES = {"iou_near": "IoU near", "iou_far": "IoU far", "vpq_near": "VPQ near", "vpq_far": "VPQ far"}
 Scores = dict[str, dict[str, dict[str, list[float]]]]  # entry -> scenario -> metric -> one value (percent) per run
 
 
@@ -88,7 +87,7 @@ def bars_picture(scores: Scores, size: tuple[int, int] = (420, 250)) -> np.ndarr
     panels = []
     for key in METRIC_KEYS:
         img = np.full((h, w, 3), 255, np.uint8)
-        cv2.putText(img, f"{TITLES[key]} (%) by scenario", (x0, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1,
+        cv2.putText(img, f"{METRIC_TITLES[key]} (%) by scenario", (x0, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1,
                     cv2.LINE_AA)  # fmt: skip
         for v in range(0, 101, 25):
             y = int(y1 - (y1 - y0) * v / 100)
@@ -125,7 +124,7 @@ def write_scenario_bars(stem: Path, scores: Scores) -> Path | None:
     if figures.have_matplotlib():
         order = scenario_order(scores)
         labels = [f"{s}\n({samples_of(scores)[s]} samples)" for s in order]
-        return figures.save(figures.scenario_figure(means(scores), order, TITLES, labels), stem)[0]
+        return figures.save(figures.scenario_figure(means(scores), order, METRIC_TITLES, labels), stem)[0]
     path = stem.with_suffix(".png")
     write_png(path, bars_picture(scores))
     return path

@@ -3,9 +3,8 @@
 Keys and shapes are DESIGN.md's sample table, but images and depth are kept as stored: images uint8 0..255, which
 the model's backbone normalises on its device (ImageNet statistics, IMAGE_MEAN / IMAGE_STD, for the backbone from
 scratch), and depth float16, so a sample is a quarter (a half) of the float32 bytes to convert, stack, pass between
-processes and copy to a GPU. Optional
-photometric augmentation (per-camera brightness/contrast and pixel noise) is applied here, at load time, never to
-the stored images, and rounded back to uint8.
+processes and copy to a GPU. Optional photometric augmentation (per-camera brightness/contrast and pixel noise) is
+applied here, at load time, never to the stored images, and rounded back to uint8.
 """
 
 from __future__ import annotations

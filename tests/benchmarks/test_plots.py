@@ -61,17 +61,11 @@ def test_without_matplotlib_the_opencv_drawings_stay(tmp_path, monkeypatch):
     assert (tmp_path / "horizon.png").exists() and not (tmp_path / "horizon.svg").exists()
 
 
-@pytest.mark.parametrize("matplotlib", [True, False])
-def test_the_learning_curves_of_a_run_folder(tmp_path, monkeypatch, capsys, matplotlib):
+def test_the_learning_curves_of_a_run_folder(tmp_path, capsys, matplotlib):
     import json
 
-    from benchmarks import figures
     from benchmarks.plots import main
 
-    if matplotlib:
-        pytest.importorskip("matplotlib")
-    else:
-        monkeypatch.setattr(figures, "have_matplotlib", lambda: False)
     run = tmp_path / "my-run"
     run.mkdir()
     rows = [{"step": s, "loss": 10 / s, "grad_norm": 1.0, "elapsed_s": 2.0 * s} for s in range(1, 41)]
@@ -114,18 +108,12 @@ def test_validations_are_placed_at_the_training_minutes_they_were_reached_across
     assert series["e"][1] == pytest.approx([75.0, 150.0])
 
 
-@pytest.mark.parametrize("matplotlib", [True, False])
-def test_a_suite_report_draws_its_runs_learning_curves_against_minutes(tmp_path, monkeypatch, matplotlib):
+def test_a_suite_report_draws_its_runs_learning_curves_against_minutes(tmp_path, matplotlib):
     import cv2
 
-    from benchmarks import figures
     from benchmarks.reports import write_reports
     from benchmarks.suites import SUITES
 
-    if matplotlib:
-        pytest.importorskip("matplotlib")
-    else:
-        monkeypatch.setattr(figures, "have_matplotlib", lambda: False)
     out = tmp_path / "suite"
     write_run(out / "runs" / "fiptr-oracle-bev" / "seed0", (50, 100), 0.1)
     write_run(tmp_path / "other" / "runs" / "x" / "seed0", (50, 100), 0.2)

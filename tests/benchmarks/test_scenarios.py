@@ -59,14 +59,8 @@ def test_the_bars_are_as_tall_as_the_scores_in_each_entrys_colour():
     assert (img[2 * h :] == a).all(-1).any() and (img[2 * h :] == b).all(-1).any()  # the legend
 
 
-@pytest.mark.parametrize("matplotlib", [True, False])
-def test_the_command_writes_the_tables_and_the_bars_of_eval_files(tmp_path, monkeypatch, capsys, matplotlib):
-    from benchmarks import figures
+def test_the_command_writes_the_tables_and_the_bars_of_eval_files(tmp_path, capsys, matplotlib):
 
-    if matplotlib:
-        pytest.importorskip("matplotlib")
-    else:
-        monkeypatch.setattr(figures, "have_matplotlib", lambda: False)
     for name, r in (("f", RECORDS[0]), ("cv", RECORDS[2])):
         (tmp_path / f"{name}.json").write_text(json.dumps(r["metrics"]))
     out = tmp_path / "out"

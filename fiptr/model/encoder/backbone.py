@@ -58,6 +58,17 @@ class ImageBackbone(nn.Module):
 
     channels: tuple[int, ...]
     pretrained = False
+    mean: torch.Tensor
+    std: torch.Tensor
+
+    def scale_input(self, mean: tuple[float, ...], std: tuple[float, ...]) -> None:
+        """The per-channel mean and std (of 0..255 pixels) that `normalised` takes the input to zero and one by."""
+        self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(std, dtype=torch.float32).view(1, 3, 1, 1), persistent=False)
+
+    def normalised(self, images: torch.Tensor) -> torch.Tensor:
+        """images [B, 3, h, w] in 0..255 (uint8 or float) -> float32, scaled as the weights expect."""
+        return (images.float() - self.mean) / self.std
 
 
 class ResNetBackbone(ImageBackbone):
@@ -71,13 +82,9 @@ class ResNetBackbone(ImageBackbone):
     IMAGE_STD) -> list of four maps [B, channels[i], ceil(h / s), ceil(w / s)], s = 4, 8, 16, 32.
     """
 
-    mean: torch.Tensor
-    std: torch.Tensor
-
     def __init__(self, channels: tuple[int, ...], blocks: tuple[int, ...]) -> None:
         super().__init__()
-        self.register_buffer("mean", torch.from_numpy(IMAGE_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.from_numpy(IMAGE_STD).view(1, 3, 1, 1), persistent=False)
+        self.scale_input(tuple(IMAGE_MEAN.tolist()), tuple(IMAGE_STD.tolist()))
         if len(channels) != len(STRIDES) or len(blocks) != len(STRIDES):
             raise ValueError(f"the backbone has {len(STRIDES)} stages (strides {STRIDES}), got {len(channels)} widths")
         if min(blocks) < 1:
@@ -101,7 +108,7 @@ class ResNetBackbone(ImageBackbone):
         self.stages = nn.ModuleList(stages)
 
     def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
-        x = self.stem((images.float() - self.mean) / self.std)
+        x = self.stem(self.normalised(images))
         feats = []
         for stage in self.stages:
             x = stage(x)
@@ -134,8 +141,6 @@ class PretrainedLite0Backbone(ImageBackbone):
 
     pretrained = True
     channels = lite.CHANNELS
-    mean: torch.Tensor
-    std: torch.Tensor
 
     def __init__(self, *, frozen_bn: bool = True, frozen_stages: int = 0, load_weights: bool = True) -> None:
         super().__init__()
@@ -146,8 +151,7 @@ class PretrainedLite0Backbone(ImageBackbone):
             lite.fold_batchnorm(self.trunk)
         self.frozen_stages = frozen_stages
         self.frozen = self.trunk.freeze(frozen_stages)
-        self.register_buffer("mean", torch.tensor(lite.INPUT_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor(lite.INPUT_STD).view(1, 3, 1, 1), persistent=False)
+        self.scale_input(lite.INPUT_MEAN, lite.INPUT_STD)
 
     def train(self, mode: bool = True) -> PretrainedLite0Backbone:
         super().train(mode)
@@ -156,7 +160,7 @@ class PretrainedLite0Backbone(ImageBackbone):
         return self
 
     def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
-        return self.trunk((images.float() - self.mean) / self.std, frozen_stages=self.frozen_stages)
+        return self.trunk(self.normalised(images), frozen_stages=self.frozen_stages)
 
 
 def feature_size(image_hw: tuple[int, int], stride: int) -> tuple[int, int]:

@@ -9,7 +9,7 @@ import numpy as np
 from simdata.config import DatasetConfig, to_dict
 from simdata.generate import make_manifest
 from simdata.geometry import pose_matrix
-from simdata.storage import MANIFEST, write_json_atomic, write_shard
+from simdata.storage import MANIFEST, EpisodeRecord, write_json_atomic, write_shard
 
 
 def make_shard(
@@ -66,7 +66,7 @@ def write_dataset(root: Path, shards: list[dict[str, np.ndarray]], splits: list[
     """A dataset folder with the given shards and splits (and scenarios: highway by default), as `fiptr generate`
     would write it."""
     (root / "episodes").mkdir(parents=True)
-    records = []
+    records: list[EpisodeRecord] = []
     for i, (arrays, split) in enumerate(zip(shards, splits)):
         file = f"episodes/ep{i:06d}.npz"
         digest = write_shard(root / file, arrays)

@@ -29,7 +29,9 @@ def valid_manifest() -> dict:
     cfg = DATA_PRESETS["tiny"]
     record = {"index": 0, "seed": 0, "scenario": "highway", "split": "train", "file": "episodes/ep000000.npz",
               "sha256": "0" * 64, "bytes": 1, "frames": 8, "boxes": 2}  # fmt: skip
-    return make_manifest(cfg, [record], preset="tiny")
+    # The record has no "end_reason" (the reader does not need one), so it is not a full EpisodeRecord; the
+    # manifest is returned as a plain dict because the property test mutates it at any path.
+    return dict(make_manifest(cfg, [record], preset="tiny"))  # type: ignore[list-item]
 
 
 def paths_in(obj, prefix=()):

@@ -90,9 +90,14 @@ def test_a_killed_suite_resumes_without_redoing_finished_runs(data, tmp_path, mo
     assert [(r["entry"], r["seed"]) for r in reported] == [("static", None), ("fiptr", 0)]
     assert "| fiptr | oracle-bev | 1 |" in (tmp_path / "mini" / "RESULTS.md").read_text()
     monkeypatch.undo()
-    trained = []
+    trained: list[int] = []
     real_train = runner.train_and_score
-    monkeypatch.setattr(runner, "train_and_score", lambda *a, **k: (trained.append(a[1]), real_train(*a, **k))[1])
+
+    def recording_train_and_score(*a, **k):
+        trained.append(a[1])  # the seed
+        return real_train(*a, **k)
+
+    monkeypatch.setattr(runner, "train_and_score", recording_train_and_score)
     records = run_suite(suite, preset="tiny", out=tmp_path / "mini", data=data, steps=2, progress=False)
     assert trained == [1]  # static and seed 0 were not redone
     assert all(p.read_bytes() == b for p, b in finished.items())
@@ -110,9 +115,14 @@ def test_a_run_another_suite_finished_with_the_same_config_is_reused_not_retrain
         Entry("deformable-attention", track="oracle-bev", overrides=("model.predictor.use_flow=false",)),
         Entry("fada-3-steps", track="oracle-bev", overrides=("train.steps=3",)),  # --set wins over --steps 2
     ))  # fmt: skip
-    trained = []
+    trained: list[str] = []
     real_train = runner.train_and_score
-    monkeypatch.setattr(runner, "train_and_score", lambda *a, **k: (trained.append(a[0].name), real_train(*a, **k))[1])
+
+    def recording_train_and_score(*a, **k):
+        trained.append(a[0].name)  # the entry's
+        return real_train(*a, **k)
+
+    monkeypatch.setattr(runner, "train_and_score", recording_train_and_score)
     fada, vanilla, longer = run_suite(ablation, preset="tiny", out=tmp_path / "ablation", data=data, steps=2,
                                       progress=False)  # fmt: skip
     assert trained == ["deformable-attention", "fada-3-steps"]
@@ -152,10 +162,14 @@ def test_every_report_shows_the_runs_the_suite_process_skips_or_has_not_reached_
     suite = Suite("mini", "two entries", (Entry("fiptr", track="oracle-bev"), Entry("static", reference="static")))
     out = tmp_path / "mini"
     run_suite(suite, preset="tiny", out=out, data=data, progress=False, only=("static",))
-    reports = []
+    reports: list[list[str]] = []
     real_write = runner.write_reports
-    monkeypatch.setattr(runner, "write_reports",
-                        lambda o, s, rs: (reports.append([r["entry"] for r in rs]), real_write(o, s, rs)))  # fmt: skip
+
+    def recording_write_reports(o, s, rs):
+        reports.append([r["entry"] for r in rs])
+        real_write(o, s, rs)
+
+    monkeypatch.setattr(runner, "write_reports", recording_write_reports)
     records = run_suite(suite, preset="tiny", out=out, data=data, steps=2, progress=False, only=("fiptr",))
     assert reports == [["fiptr", "static"]] * 2  # after fiptr's run and at the end; static was not dropped
     assert [r["entry"] for r in records] == ["fiptr", "static"]

@@ -68,7 +68,9 @@ def test_the_learning_curves_of_a_run_folder(tmp_path, capsys, matplotlib):
 
     run = tmp_path / "my-run"
     run.mkdir()
-    rows = [{"step": s, "loss": 10 / s, "grad_norm": 1.0, "elapsed_s": 2.0 * s} for s in range(1, 41)]
+    rows: list[dict[str, object]] = [
+        {"step": s, "loss": 10 / s, "grad_norm": 1.0, "elapsed_s": 2.0 * s} for s in range(1, 41)
+    ]
     rows += [{"step": s, "split": "val", "loss": 9 / s, "iou_near": 0.01 * s, "iou_far": 0.005 * s,
               "vpq_near": 0.008 * s, "vpq_far": 0.004 * s} for s in (20, 40)]  # fmt: skip
     (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
@@ -111,6 +113,7 @@ def test_validations_are_placed_at_the_training_minutes_they_were_reached_across
 def test_a_suite_report_draws_its_runs_learning_curves_against_minutes(tmp_path, matplotlib):
     import cv2
 
+    from benchmarks.records import RunRecord
     from benchmarks.reports import write_reports
     from benchmarks.suites import SUITES
 
@@ -118,6 +121,7 @@ def test_a_suite_report_draws_its_runs_learning_curves_against_minutes(tmp_path,
     write_run(out / "runs" / "fiptr-oracle-bev" / "seed0", (50, 100), 0.1)
     write_run(tmp_path / "other" / "runs" / "x" / "seed0", (50, 100), 0.2)
     metrics = {"iou_near": 0.5, "iou_far": 0.4, "vpq_near": 0.3, "vpq_far": 0.2}
+    records: list[RunRecord]
     records = [{"entry": "fiptr-oracle-bev", "track": "oracle-bev", "seed": 0, "metrics": metrics},
                {"entry": "dense-oracle-bev", "track": "oracle-bev", "seed": 0, "metrics": metrics,
                 "reused_from": "other/runs/x/seed0"},

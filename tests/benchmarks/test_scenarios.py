@@ -84,12 +84,13 @@ def test_an_eval_file_without_scores_by_scenario_is_a_clear_error(tmp_path, caps
 
 
 def test_a_suite_report_has_the_scenario_section_when_its_records_have_scores_by_scenario(tmp_path):
+    from benchmarks.records import RunRecord
     from benchmarks.reports import write_reports
     from benchmarks.suites import SUITES
 
     suite = SUITES["main"]
     base = {"iou_near": 0.5, "iou_far": 0.4, "vpq_near": 0.3, "vpq_far": 0.2}
-    rec = [{**r, "track": "oracle-bev", "metrics": {**base, **r["metrics"]}} for r in RECORDS[:3]]
+    rec: list[RunRecord] = [{**r, "track": "oracle-bev", "metrics": {**base, **r["metrics"]}} for r in RECORDS[:3]]
     write_reports(tmp_path, suite, rec)
     text = (tmp_path / "RESULTS.md").read_text()
     assert "## By scenario" in text and "| fiptr | 70.0 ± 0.0 / 60.0 ± 0.0 | 40.0 ± 14.1 / 30.0 ± 14.1 | – |" in text

@@ -110,6 +110,7 @@ def test_first_reference_points_spread_over_the_whole_grid():
     torch.manual_seed(0)
     decoder = InstanceMasksDecoder(embed_dim=64, num_queries=60, num_classes=3, frames=1, layers=1, heads=4, points=2,
                                    ffn_dim=64, bev_hw=(H, W), bev_range=RANGE)  # fmt: skip
+    assert decoder.reference is not None
     with torch.no_grad():
         ref = decoder.reference(decoder.query_embed.weight[:, :64]).sigmoid()  # (Q, 2) normalised (x, y)
     assert ref.min() < 0.1 and ref.max() > 0.9, ref.aminmax()

@@ -5,6 +5,7 @@ import json
 import os
 import subprocess
 import sys
+from typing import Any, cast
 
 import pytest
 import torch
@@ -44,7 +45,7 @@ def test_ranks_split_each_global_batch_of_the_one_process_order():
 
 def test_resume_refuses_another_world_size_and_names_the_changed_field(tmp_path):
     run = RUN_PRESETS["tiny"]
-    state = {"config": to_dict(run), "world_size": 2}
+    state: dict[str, Any] = {"config": to_dict(run), "world_size": 2}
     with pytest.raises(ValueError, match="2 ranks, this one has 1"):
         check_resumable(state, run, 1, tmp_path / "checkpoint.pt")
     state["config"]["train"]["lr"] = 1.0
@@ -100,9 +101,12 @@ def test_synchronised_batchnorm_keeps_the_parameters_the_optimizer_holds():
     model[2].eval()  # a frozen one stays frozen
     before = [id(p) for p in model.parameters()]
     optimizer = torch.optim.SGD(model.parameters(), lr=0.1)  # built before the swap, as fiptr.train does
-    model[1].running_mean.fill_(0.5)
+    bn = cast(torch.nn.BatchNorm2d, model[1])
+    assert bn.running_mean is not None
+    bn.running_mean.fill_(0.5)
     sync_batchnorm(model, torch.device("cpu"))
     assert isinstance(model[1], CPUSyncBatchNorm) and [id(p) for p in model.parameters()] == before
+    assert model[1].running_mean is not None
     assert model[1].running_mean.eq(0.5).all() and model[1].training and not model[2].training
     model(torch.randn(2, 3, 5, 5)).square().mean().backward()  # one process: no all_reduce
     optimizer.step()

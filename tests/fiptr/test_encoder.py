@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+from typing import TypedDict
 
 import numpy as np
 import pytest
@@ -21,6 +22,13 @@ from simdata.geometry import BEVGrid, pose_matrix
 TINY = RUN_PRESETS["tiny"].model
 TINY_GRID = BEVGrid.from_config(DATA_PRESETS["tiny"].grid)  # 80 x 80 at 1.25 m
 TINY_HW = (DATA_PRESETS["tiny"].camera.height_px, DATA_PRESETS["tiny"].camera.width_px)  # 48 x 128
+
+
+class DepthRange(TypedDict):
+    """depth_loss's depth-bin keyword arguments, so `**kw` type-checks against its signature."""
+
+    depth_min_m: float
+    depth_max_m: float
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
@@ -100,6 +108,7 @@ def test_frustum_point_lands_in_hand_computed_cell():
     assert bev_cell_index(pts[9, 2, 5], TINY_GRID).item() == TINY_GRID.H * TINY_GRID.W
 
     # The whole module: all depth mass on bin 3 and a feature only at pixel (1, 5) light up exactly that cell.
+    assert vt.depth_net.bias is not None
     with torch.no_grad():
         vt.depth_net.weight.zero_()
         vt.depth_net.bias.zero_()
@@ -222,7 +231,7 @@ def test_depth_loss_is_finite_ignores_sky_and_rewards_the_right_bin():
     D, fh, fw = 8, 2, 3
     depth = torch.zeros(2, 32, 48)
     depth[:, :16] = 6.5  # top row of patches at 6.5 m: bin floor((6.5 - 1) / 1) = 5; the bottom row is sky
-    kw = {"depth_min_m": 1.0, "depth_max_m": 9.0}
+    kw: DepthRange = {"depth_min_m": 1.0, "depth_max_m": 9.0}
     right = torch.zeros(2, D, fh, fw)
     right[:, 5] = 8.0
     wrong = torch.zeros(2, D, fh, fw)
@@ -251,7 +260,7 @@ def test_gradients_reach_every_encoder_parameter(input_kind):
     out = enc(batch)
     loss = (out["bev"] * torch.randn_like(out["bev"])).mean()
     if input_kind == "cameras":
-        kw = {"depth_min_m": cfg.encoder.depth_min_m, "depth_max_m": cfg.encoder.depth_max_m}
+        kw: DepthRange = {"depth_min_m": cfg.encoder.depth_min_m, "depth_max_m": cfg.encoder.depth_max_m}
         loss = loss + depth_loss(out["depth_logits"], batch["depth"], **kw)
     loss.backward()
     missing = [n for n, p in enc.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]

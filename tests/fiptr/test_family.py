@@ -4,6 +4,7 @@ resumes and evaluates through fiptr.train and fiptr.evaluate unchanged."""
 import dataclasses
 import json
 from pathlib import Path
+from typing import cast
 
 import pytest
 import torch
@@ -12,7 +13,7 @@ from torch import nn
 
 import fiptr.train as train_module
 from fiptr.checkpoint import load_checkpoint
-from fiptr.config import RUN_PRESETS
+from fiptr.config import RUN_PRESETS, ModelKind
 from fiptr.evaluate import evaluate_model
 from fiptr.model.family import Criterion, InstancePredictionModel, ModelFamily
 from fiptr.train import train
@@ -86,7 +87,7 @@ def test_a_third_family_trains_resumes_and_evaluates_through_the_run_layer(data,
     assert result["vpq_near"] > 0.5  # the present frame of a persistence model is right
 
     ckpt = load_checkpoint(out / "checkpoint.pt")
-    model = ckpt.model(family=PERSISTENCE)
+    model = cast(Persistence, ckpt.model(family=PERSISTENCE))
     assert model.gain.item() == pytest.approx(ckpt.weights["gain"].item()) and model.gain.item() > 0.5
     scores = evaluate_model(model, SimBEVDataset(data, "val", cameras=False), progress=False)
     assert scores["vpq_near"] == pytest.approx(result["vpq_near"])
@@ -103,7 +104,8 @@ def test_the_run_layer_names_no_family():
 def test_each_family_names_its_instance_head():
     from fiptr.models import build_model
 
-    for kind, head in (("fiptr", "decoder"), ("dense", "heads")):
+    families: tuple[tuple[ModelKind, str], ...] = (("fiptr", "decoder"), ("dense", "heads"))
+    for kind, head in families:
         run = RUN_PRESETS["tiny"]
         model = build_model(dataclasses.replace(run.model, kind=kind), DATA_PRESETS["tiny"])
         assert model.instance_head is getattr(model, head)

@@ -313,6 +313,7 @@ def test_a_killed_job_leaves_no_lock(tmp_path):
     holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from simdata.lock import folder_lock\n"
                                f"with folder_lock({str(out)!r}):\n print('held', flush=True); time.sleep(60)"],
                               stdout=subprocess.PIPE, text=True, cwd=Path(__file__).parents[2])  # fmt: skip
+    assert holder.stdout is not None  # stdout=PIPE
     assert holder.stdout.readline().strip() == "held"
     with pytest.raises(RuntimeError, match=f"pid {holder.pid}"), folder_lock(out):
         pass

@@ -35,6 +35,13 @@ def make_targets(gen: torch.Generator, sizes=(2, 3)) -> list[dict[str, torch.Ten
     return targets
 
 
+def grad_of(leaf: torch.Tensor) -> torch.Tensor:
+    """`leaf.grad`, which backward must have filled (read through a call, so that setting `leaf.grad = None`
+    between two backward passes does not leave the type checker thinking it is still None)."""
+    assert leaf.grad is not None
+    return leaf.grad
+
+
 def make_flow(gen: torch.Generator, B: int = 2) -> tuple[torch.Tensor, torch.Tensor]:
     flow = torch.randn(B, T_OUT, 2, H, W, generator=gen) * 2
     mask = torch.rand(B, T_OUT, H, W, generator=gen) > 0.7
@@ -192,8 +199,13 @@ def test_count_mean_replaces_every_normaliser(batch):
     outputs = dict(outputs, pred_masks=torch.randn(2, Q, T, H, W, generator=gen), pred_flow=torch.randn_like(flow))
     crit = criterion()
     local = crit(outputs, targets, flow=flow, flow_mask=flow_mask)
-    seen = []
-    same = crit(outputs, targets, flow=flow, flow_mask=flow_mask, count_mean=lambda c: seen.append(c) or c)
+    seen: list[torch.Tensor] = []
+
+    def recording_identity(c: torch.Tensor) -> torch.Tensor:
+        seen.append(c)
+        return c
+
+    same = crit(outputs, targets, flow=flow, flow_mask=flow_mask, count_mean=recording_identity)
     half = crit(outputs, targets, flow=flow, flow_mask=flow_mask, count_mean=lambda c: c / 2)
     assert seen[0].item() == 5  # 2 + 3 matched instances
     assert seen[1].shape == (2, flow.shape[1]) and seen[1][0].sum() == 2 * flow_mask.sum()  # fg cells, 2 channels
@@ -244,7 +256,7 @@ def test_gradients_reach_every_output(batch):
     }
     for v in leaves.values():
         v.requires_grad_()
-    outputs = {k: leaves[k] for k in ("pred_logits", "pred_boxes", "pred_masks", "pred_flow")}
+    outputs: dict[str, object] = {k: leaves[k] for k in ("pred_logits", "pred_boxes", "pred_masks", "pred_flow")}
     outputs["aux_outputs"] = [{"pred_logits": leaves["aux_logits"], "pred_boxes": leaves["aux_boxes"]}]
     crit = build_set_criterion(MatcherConfig(), LossConfig(), num_classes=K)
     weighted_sum(crit(outputs, targets, flow=flow, flow_mask=flow_mask), LossConfig()).backward()
@@ -277,11 +289,11 @@ def test_coarse_masks_upsampled_after_matching_give_the_losses_and_gradients_of_
     assert torch.equal(upsample_masks(coarse[1, 2:4], 2), full[1, 2:4])
     old = criterion()({**head, "pred_masks": full}, targets)
     (old["loss_mask"] + old["loss_dice"]).backward()
-    grad_old, coarse.grad = coarse.grad.clone(), None
+    grad_old, coarse.grad = grad_of(coarse).clone(), None
     new = criterion()({**head, "pred_masks": full.detach(), "pred_masks_coarse": coarse, "mask_stride": 2}, targets)
     (new["loss_mask"] + new["loss_dice"]).backward()
     assert old.keys() == new.keys()
     for k in old:
         torch.testing.assert_close(new[k], old[k], rtol=1e-6, atol=0.0, msg=k)
     torch.testing.assert_close(coarse.grad, grad_old, rtol=1e-5, atol=1e-9)
-    assert coarse.grad.abs().sum() > 0
+    assert grad_of(coarse).abs().sum() > 0

@@ -1,6 +1,8 @@
 """FipTR as a whole on the tiny preset: shapes, gradients everywhere, overfitting one batch, the decoder alone."""
 
 import dataclasses
+import functools
+from typing import cast
 
 import pytest
 import torch
@@ -98,6 +100,7 @@ def test_overfitting_one_batch_lowers_the_loss_by_a_large_margin(dataset):
         optimizer.zero_grad()
         total.backward()
         optimizer.step()
+    assert first is not None
     assert total.item() < 0.5 * first, (first, total.item())
 
 
@@ -105,7 +108,7 @@ def test_bev_stride_predicts_on_a_coarser_grid_and_returns_label_grid_outputs(da
     torch.manual_seed(0)
     cfg = dataclasses.replace(model_cfg("oracle-bev"), bev_stride=2)
     model = build_fiptr(cfg, dataset.config)
-    assert model.predictor.future_queries.shape[0] == 40 * 40
+    assert cast(torch.Tensor, model.predictor.future_queries).shape[0] == 40 * 40
     out = model(batch_of(dataset))
     assert out["pred_masks"].shape[-2:] == (80, 80) and out["pred_flow"].shape[-2:] == (80, 80)
     with pytest.raises(ValueError, match="must divide"):
@@ -113,7 +116,8 @@ def test_bev_stride_predicts_on_a_coarser_grid_and_returns_label_grid_outputs(da
 
 
 def test_shared_mask_heads_are_one_module():
-    kwargs = dict(
+    make_decoder = functools.partial(
+        InstanceMasksDecoder,
         embed_dim=16,
         num_queries=4,
         num_classes=3,
@@ -125,8 +129,8 @@ def test_shared_mask_heads_are_one_module():
         bev_hw=(6, 7),
         bev_range=(-50.0, 50.0, -40.0, 30.0),
     )
-    shared = InstanceMasksDecoder(**kwargs, share_mask_heads=True)
-    separate = InstanceMasksDecoder(**kwargs)
+    shared = make_decoder(share_mask_heads=True)
+    separate = make_decoder()
     n = sum(p.numel() for p in shared.mask_heads[0].parameters())
     assert sum(p.numel() for p in separate.parameters()) - sum(p.numel() for p in shared.parameters()) == 4 * n
     out = shared(torch.randn(2, 5, 16, 6, 7))

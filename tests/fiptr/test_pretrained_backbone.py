@@ -4,6 +4,7 @@ BatchNorm statistics matched), folded BatchNorm, frozen stages, the learning-rat
 from __future__ import annotations
 
 import dataclasses
+from typing import cast
 
 import cv2
 import numpy as np
@@ -152,8 +153,10 @@ def test_frozen_stages_get_no_gradient_and_train_nothing():
 
 def test_frozen_stages_keep_their_batchnorm_statistics_when_it_is_not_folded():
     backbone = PretrainedLite0Backbone(frozen_bn=False, frozen_stages=2, load_weights=False).train()
-    stem_bn, live_bn = backbone.trunk.stem[1], backbone.trunk.blocks[3].depthwise[1]
+    live_block = cast(lite.MBConv, backbone.trunk.blocks[3])
+    stem_bn, live_bn = backbone.trunk.stem[1], cast(torch.nn.BatchNorm2d, live_block.depthwise[1])
     assert isinstance(stem_bn, torch.nn.BatchNorm2d) and not stem_bn.training and live_bn.training
+    assert stem_bn.running_mean is not None and live_bn.running_mean is not None
     before = stem_bn.running_mean.clone()
     backbone(torch.randn(2, 3, 32, 64) * 5 + 3)
     torch.testing.assert_close(stem_bn.running_mean, before)  # frozen: no batch statistics taken
@@ -164,7 +167,7 @@ def test_the_pretrained_backbone_trains_in_its_own_learning_rate_group():
     run = resolve_run_config("tiny", sets=["model.encoder.backbone=efficientnet-lite0", "train.backbone_lr_mult=0.25"])
     model = build_model(run.model, DATA_PRESETS["tiny"])
     groups = build_optimizer(model, run).param_groups
-    backbone = {id(p) for p in model.encoder.backbone.parameters()}
+    backbone = {id(p) for p in cast(torch.nn.Module, model.encoder.backbone).parameters()}
     assert len(groups) == 2 and groups[1]["lr"] == pytest.approx(run.train.lr * 0.25)
     assert {id(p) for p in groups[1]["params"]} == backbone
     assert not backbone & {id(p) for p in groups[0]["params"]}
@@ -181,7 +184,7 @@ def test_both_camera_encoders_take_the_pretrained_backbone(kind, cls):
     out = enc(camera_batch())
     assert out["bev"].shape == (2, TINY.embed_dim, 80, 80) and torch.isfinite(out["bev"]).all()
     out["bev"].square().mean().backward()
-    assert enc.backbone.trunk.blocks[-1].project[0].weight.grad is not None
+    assert cast(lite.MBConv, enc.backbone.trunk.blocks[-1]).project[0].weight.grad is not None
     assert RUN_PRESETS["tiny"].model.encoder.backbone == "resnet-scratch"  # the default until it wins
 
 

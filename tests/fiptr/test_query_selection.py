@@ -46,7 +46,7 @@ def test_selection_takes_the_peaks_first_then_the_best_other_cells():
     logits[1, 1], logits[1, 2] = 3.0, 2.5  # a peak and its lower neighbour (suppressed by the 3 x 3 NMS)
     logits[3, 4] = 1.0  # a weaker, separate peak
     logits[0, 5] = 0.5  # another peak
-    sel.heatmap = FixedMap(logits)
+    sel.heatmap = nn.Sequential(FixedMap(logits))  # wrapped: `heatmap` is declared an nn.Sequential
     _, reference, pos = sel(torch.zeros(2, 8, 5, 6), torch.zeros(1, 8, 5, 6))
     cells = [(round(y * 5 - 0.5), round(x * 6 - 0.5)) for x, y in reference[0].tolist()]
     assert cells == [(1, 1), (3, 4), (0, 5)]  # (1, 2) is not a peak; three peaks fill the three queries
@@ -70,6 +70,7 @@ def test_after_training_the_selected_queries_start_on_the_objects():
         weighted_sum(terms, LossConfig()).backward()
         optimizer.step()
     assert "loss_objectness" in terms
+    assert decoder.selection is not None
     with torch.no_grad():
         _, reference, _ = decoder.selection(f0[:, 0] + decoder.bev_pos, decoder.bev_pos)
     first = {(round(y * H - 0.5), round(x * W - 0.5)) for x, y in reference[0, : len(BLOBS)].tolist()}

@@ -1,9 +1,12 @@
+from typing import Any
+
 import numpy as np
 import pytest
 import torch
 
 from fiptr.baselines.reference import build_reference_predictor
 from fiptr.evaluate import evaluate
+from fiptr.model.family import InstancePredictionModel
 from simdata.config import DATA_PRESETS
 from simdata.dataset import SimBEVDataset
 from tests.helpers import make_shard, straight_episode, write_dataset
@@ -64,13 +67,13 @@ def test_scores_by_scenario_are_each_scenarios_samples_scored_alone(tmp_path):
     assert "per_frame" not in by["highway"]
 
 
-class PresentRepeated(torch.nn.Module):
+class PresentRepeated(InstancePredictionModel):
     """A stand-in model whose prediction is the present frame's ground truth, repeated over the horizon."""
 
-    def forward(self, batch):
+    def forward(self, batch: dict[str, Any]) -> dict[str, torch.Tensor]:
         return {"instance": batch["instance"]}
 
-    def instances(self, out, threshold):
+    def instances(self, out: dict[str, Any], threshold: float = 0.3) -> torch.Tensor:
         gt = out["instance"]
         return gt[:, :1].expand_as(gt)
 

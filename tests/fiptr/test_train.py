@@ -290,9 +290,14 @@ def test_auto_precision_is_decided_once_and_kept_by_a_resumed_run(data, tmp_path
     train(dataclasses.replace(run, train=dataclasses.replace(run.train, steps=2)), data, tmp_path / "r", progress=False)
     assert load_checkpoint(tmp_path / "r" / "checkpoint.pt").bf16 is True
     monkeypatch.setattr(precision, "cpu_flags", lambda: set())  # resumed on a machine without bf16
-    seen = []
+    seen: list[bool] = []
     real = train_module.compute_losses
-    monkeypatch.setattr(train_module, "compute_losses", lambda *a, **k: seen.append(a[3]) or real(*a, **k))
+
+    def recording_compute_losses(*a, **k):
+        seen.append(a[3])  # its `amp` argument
+        return real(*a, **k)
+
+    monkeypatch.setattr(train_module, "compute_losses", recording_compute_losses)
     # the same config with 4 steps: --resume continues the 2-step run's checkpoint as a longer run would
     state = load_checkpoint(tmp_path / "r" / "checkpoint.pt").state
     state["config"]["train"]["steps"] = 4

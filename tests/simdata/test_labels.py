@@ -59,7 +59,11 @@ def test_rotation_flow_is_rigid():
 def test_flow_of_every_cell_lands_on_the_same_instance_one_frame_earlier():
     rng = np.random.default_rng(3)
     n = 12
-    now = np.array([box(*rng.uniform(-40, 40, 2), rng.uniform(-np.pi, np.pi), rng.uniform(4, 12)) for _ in range(n)])
+    boxes = []
+    for _ in range(n):
+        x, y = rng.uniform(-40, 40, 2)  # unpacked: mypy cannot count the arguments of box(*array, ...)
+        boxes.append(box(x, y, rng.uniform(-np.pi, np.pi), rng.uniform(4, 12)))
+    now = np.array(boxes)
     prev = now.copy()
     prev[:, :2] -= rng.uniform(-3, 3, size=(n, 2))
     prev[:, 6] -= rng.uniform(-0.3, 0.3, size=n)

@@ -55,7 +55,7 @@ def test_quaternions_by_hand():
 
 
 def test_visibility_bins_and_map_pixels():
-    assert visibility_token([0.0, 0.4, 0.41, 0.6, 0.61, 0.8, 0.81, 1.0]) == list("11223344")
+    assert visibility_token(np.array([0.0, 0.4, 0.41, 0.6, 0.61, 0.8, 0.81, 1.0])) == list("11223344")
     A = map_pixel_transform(map_height_px=1000)  # 100 m tall at 0.1 m
     np.testing.assert_allclose(A @ [12.3, 4.5, 1.0], [123.0, 955.0, 1.0])  # col = x / res, row = H - y / res
 

@@ -67,7 +67,8 @@ def test_merge_names_a_missing_shard_and_a_damaged_episode(tmp_path):
 
 def test_killed_generation_resumes_keeping_verified_episodes(whole, tmp_path, monkeypatch):
     out = tmp_path / "ds"
-    real, made, alive = generate_module._write_episode, [], [False]
+    real, alive = generate_module._write_episode, [False]
+    made: list[int] = []
 
     def die_after_three(job):
         if len(made) == 3 and not alive[0]:

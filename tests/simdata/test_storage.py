@@ -122,10 +122,11 @@ def test_the_dataset_digest_names_what_is_held_not_when_or_where():
     episodes = [{"file": f"episodes/ep{i:06d}.npz", "split": "train", "sha256": f"{i:064x}", "seed": i} for i in (0, 1)]
     manifest = {"episodes": episodes, "versions": {"numpy": "2.0"}, "generated": "today"}
     same = {**manifest, "versions": {"numpy": "2.1"}, "generated": "another machine, another day"}
-    assert dataset_digest(same) == dataset_digest(manifest)
+    # Deliberately partial manifests (only what the digest reads, plus keys it must ignore): not a full Manifest.
+    assert dataset_digest(same) == dataset_digest(manifest)  # type: ignore[arg-type]
     for change in ({"sha256": "f" * 64}, {"split": "test"}, {"file": "episodes/other.npz"}):
         changed = {**manifest, "episodes": [{**episodes[0], **change}, episodes[1]]}
-        assert dataset_digest(changed) != dataset_digest(manifest)
+        assert dataset_digest(changed) != dataset_digest(manifest)  # type: ignore[arg-type]
 
 
 def _edit_manifest(root, edit):

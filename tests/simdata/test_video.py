@@ -29,7 +29,7 @@ def grey_frames(n: int, h: int, w: int) -> list[np.ndarray]:
 
 def decode(path) -> list[np.ndarray]:
     capture = cv2.VideoCapture(str(path))
-    frames = []
+    frames: list[np.ndarray] = []
     while True:
         ok, frame = capture.read()
         if not ok:

@@ -270,10 +270,15 @@ def test_the_fast_step_options_train_the_same_run_as_the_plain_step(data, tmp_pa
     train(plain, data, tmp_path / "plain", progress=False)
     a, b = losses_by_step(tmp_path / "fast"), losses_by_step(tmp_path / "plain")
     assert [s for s, *_ in a] == [s for s, *_ in b] == [1, 2, 3, 4]
-    for (_, loss_a, grad_a), (_, loss_b, grad_b) in zip(a, b):
-        assert loss_a == pytest.approx(loss_b, rel=1e-3) and grad_a == pytest.approx(grad_b, rel=1e-2)
+    for (_, loss_a, _), (_, loss_b, _) in zip(a, b):
+        assert loss_a == pytest.approx(loss_b, rel=1e-3)  # seen 2e-5
     # Adam turns rounding-level gradient differences of near-zero gradients into whole updates, so the weights
-    # agree to within the few steps' reach (lr x steps), not to rounding
+    # agree to within the few steps' reach (lr x steps), not to rounding. The first step's gradient is of the
+    # same weights, so it agrees to rounding; later ones are of weights that differ within that reach (on the
+    # camera track with two threads, 0.03 % at step 2 and 1.0 % at step 4)
+    assert a[0][2] == pytest.approx(b[0][2], rel=1e-3)  # seen 2e-5
+    for (_, _, grad_a), (_, _, grad_b) in zip(a[1:], b[1:]):
+        assert grad_a == pytest.approx(grad_b, rel=5e-2)
     reach = fast.train.lr * 4
     wa = load_checkpoint(tmp_path / "fast" / "checkpoint.pt").weights
     wb = load_checkpoint(tmp_path / "plain" / "checkpoint.pt").weights

@@ -152,7 +152,7 @@ def dataset_digest(manifest: Manifest) -> str:
     """SHA-256 of what a dataset holds: each episode's file, split and shard checksum (not when or where it was
     generated), so the same seed and config give the same digest wherever the bytes are the same: on one kind of
     CPU with the same packages. Not across CPUs: `small` generated on an AVX2 machine has another digest than on
-    an AVX-512 one (numpy's vectorised float functions differ in the last bit, and the simulation amplifies it)."""
+    an AVX-512 one (docs/conventions.md)."""
     held = [(e["file"], e["split"], e["sha256"]) for e in manifest["episodes"]]
     return hashlib.sha256(json.dumps(held).encode()).hexdigest()
 

@@ -22,6 +22,7 @@ def git_commit(out: Path, message: str) -> None:
     # finished runs' curves (not a running one's) and the run configs their records' commands name
     curves = [record.parent / name for record in records for name in ("metrics.jsonl", "run.json")]
     found = [out / "results.json", out / "RESULTS.md", *out.glob("*.png"), *out.glob("*.svg"), *records, *curves]
+    found += refresh_results_page(out)
     paths = [os.path.relpath(p, out) for p in found if p.exists()]
     if not paths:
         return
@@ -31,6 +32,24 @@ def git_commit(out: Path, message: str) -> None:
     done = git(out, "commit", "-q", "-m", message, "--", *paths, check=False)
     if done.returncode != 0:
         print(f"fiptr-bench: warning: git commit in {out} failed: {done.stderr.strip()}", file=sys.stderr)
+
+
+def refresh_results_page(out: Path) -> list[Path]:
+    """Where the suite folder is ROOT/results/SUITE of a tree with ROOT/docs/results.md, that page's regions
+    rewritten from the reports (benchmarks.results_doc), so a suite's commit never leaves the page, which the
+    tests hold to the reports, stale; [] elsewhere, or with a warning where the page cannot be rendered."""
+    from benchmarks.results_doc import update
+
+    results = out.resolve().parent
+    doc = results.parent / "docs" / "results.md"
+    if results.name != "results" or not doc.is_file():
+        return []
+    try:
+        update(doc, results)
+    except ValueError as e:
+        print(f"fiptr-bench: warning: {doc} not updated: {e}", file=sys.stderr)
+        return []
+    return [doc]
 
 
 def git(where: Path, *args: str, check: bool = True, attempts: int = 30) -> subprocess.CompletedProcess[str]:

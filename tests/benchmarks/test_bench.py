@@ -283,6 +283,28 @@ def test_a_commit_waits_out_another_suites_git_lock(tmp_path):
         git(tmp_path, "add", "RESULTS.md", attempts=2)
 
 
+def test_git_commit_of_a_suite_in_results_rewrites_the_results_page_with_it(tmp_path, monkeypatch):
+    import subprocess
+
+    for who in ("AUTHOR", "COMMITTER"):
+        monkeypatch.setenv(f"GIT_{who}_NAME", "t")
+        monkeypatch.setenv(f"GIT_{who}_EMAIL", "t@t")
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    suite = tmp_path / "results" / "small-main"
+    suite.mkdir(parents=True)
+    (suite / "RESULTS.md").write_text("# title\n\n| entry | VPQ |\n|---|---|\n| fiptr | 1.0 |\n\nmore\n")
+    (tmp_path / "docs").mkdir()
+    page = tmp_path / "docs" / "results.md"
+    page.write_text("intro\n<!-- results: small-main -->\nold table\n<!-- /results -->\nend\n")
+    git_commit(suite, "first")
+    assert page.read_text() == ("intro\n<!-- results: small-main -->\n\n| entry | VPQ |\n|---|---|\n| fiptr | 1.0 |\n"
+                                "\n<!-- /results -->\nend\n")  # fmt: skip
+    files = subprocess.run(["git", "-C", str(tmp_path), "ls-files"], capture_output=True, text=True).stdout.split()
+    assert files == ["docs/results.md", "results/small-main/RESULTS.md"]
+    status = subprocess.run(["git", "-C", str(tmp_path), "status", "--porcelain"], capture_output=True, text=True)
+    assert status.stdout == ""  # the page is committed with the report
+
+
 def test_git_commit_commits_the_suites_files_that_exist_and_only_when_new(tmp_path, monkeypatch, capsys):
     import subprocess
 

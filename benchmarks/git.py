@@ -38,10 +38,10 @@ def refresh_results_page(out: Path) -> list[Path]:
     """Where the suite folder is ROOT/results/SUITE of a tree with ROOT/docs/results.md, that page's regions
     rewritten from the reports (benchmarks.results_doc), so a suite's commit never leaves the page, which the
     tests hold to the reports, stale; [] elsewhere, or with a warning where the page cannot be rendered."""
-    from benchmarks.results_doc import update
+    from benchmarks.results_doc import doc_for, update
 
     results = out.resolve().parent
-    doc = results.parent / "docs" / "results.md"
+    doc = doc_for(results)
     if results.name != "results" or not doc.is_file():
         return []
     try:

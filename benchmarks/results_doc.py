@@ -16,9 +16,14 @@ from pathlib import Path
 
 from simdata.storage import write_text_atomic
 
-ROOT = Path(__file__).resolve().parents[1]
-DOC = ROOT / "docs" / "results.md"
-RESULTS = ROOT / "results"
+
+def doc_for(results_root: Path) -> Path:
+    """The results page of the tree whose suites lie in `results_root` (ROOT/results -> ROOT/docs/results.md)."""
+    return results_root.parent / "docs" / "results.md"
+
+
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+DOC = doc_for(RESULTS)
 BEGIN, END = "<!-- results: ", "<!-- /results -->"
 NOTE = "Not retrained"
 

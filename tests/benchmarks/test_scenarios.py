@@ -1,6 +1,7 @@
 """Scores by scenario: the mean over seeds per entry and scenario, the tables, the grouped bars and the CLI."""
 
 import json
+from typing import Any
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ def record(entry, by_scenario, samples=10):
                                                          for s, v in by_scenario.items()}}}  # fmt: skip
 
 
-RECORDS = [
+RECORDS: list[Any] = [  # partial records on purpose: only what the scenario tables read
     record("fiptr", {"roundabout": (0.5, 0.4, 0.3, 0.2), "highway": (0.9, 0.8, 0.7, 0.6)}),
     record("fiptr", {"roundabout": (0.7, 0.6, 0.5, 0.4), "highway": (0.9, 0.8, 0.7, 0.6)}),
     record("constant-velocity", {"highway": (1.0, 1.0, 1.0, 0.9), "Boston": (0.1, 0.1, 0.1, 0.1)}),

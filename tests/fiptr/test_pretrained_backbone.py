@@ -145,7 +145,7 @@ def test_frozen_stages_get_no_gradient_and_train_nothing():
     assert all(p.requires_grad for b in backbone.trunk.blocks[3:] for p in b.parameters())
     feats = backbone(torch.randn(2, 3, 32, 64))
     assert not feats[0].requires_grad and feats[1].requires_grad  # stride 4 is frozen, stride 8 is not
-    sum(f.mean() for f in feats[1:]).backward()
+    torch.stack([f.mean() for f in feats[1:]]).sum().backward()
     assert all(p.grad is not None for p in backbone.trunk.blocks[3].parameters())
     with pytest.raises(ValueError, match="backbone_frozen_stages"):
         dataclasses.replace(TINY.encoder, backbone="efficientnet-lite0", backbone_frozen_stages=8)

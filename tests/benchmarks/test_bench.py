@@ -250,7 +250,9 @@ def test_speed_suite_measures_each_row_and_resumes(data, tmp_path, monkeypatch):
     for r in records[:2]:
         assert r["train_samples_per_s"] > 0 and r["params_M"] > 0 and r["gflops_per_sample"] > 0
         assert all(math.isfinite(v) and v > 0 for v in r["latency_ms"].values())
-        assert 0 < r["fraction_of_matmul"] < 1 and r["peak_rss_MiB"] > 50
+        # no upper bound: the test's 128/256 matmuls under-fill the cores, so on a busy machine the model's
+        # achieved FLOP/s can beat them (CI at 12256d1 measured 1.44); the ratio itself is checked below
+        assert r["fraction_of_matmul"] > 0 and r["peak_rss_MiB"] > 50
         assert r["matmul_n"] in (128, 256) and r["matmul_dtype"] == ("bfloat16" if bf16 else "float32")
         assert r["amp"] == ("bf16" if bf16 else "fp32")
         assert r["fraction_of_matmul"] == pytest.approx(r["achieved_gflops_per_s"] / r["matmul_gflops_per_s"])

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.records import METRIC_TITLES, trained_in
+from benchmarks.records import METRIC_TITLES, trained_in, training_clock
 from fiptr.charts import lines
 from simdata.show import write_png
 from simdata.storage import write_text_atomic
@@ -32,16 +32,12 @@ def read_curve(run: Path) -> dict[str, Any]:
     training in all), "val_minutes" (the training minutes at each validation)}."""
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line.strip()]
     train = [r for r in rows if "grad_norm" in r]
-    clock, total, last = [], 0.0, 0.0
-    for r in train:  # elapsed_s restarts at each --resume
-        total += r["elapsed_s"] - last if r["elapsed_s"] >= last else r["elapsed_s"]
-        last = r["elapsed_s"]
-        clock.append(total / 60)
+    clock = [s / 60 for s in training_clock(train)]
     steps = [r["step"] for r in train]
     val = [r for r in rows if r.get("split") == "val"]
     val_minutes = [clock[i - 1] if (i := bisect.bisect_right(steps, r["step"])) else 0.0 for r in val]
     stopped = next((r for r in rows if "stopped" in r), None)
-    return {"train": train, "val": val, "stopped": stopped, "minutes": total / 60, "val_minutes": val_minutes}
+    return {"train": train, "val": val, "stopped": stopped, "minutes": (clock or [0.0])[-1], "val_minutes": val_minutes}
 
 
 def suite_curves(out: Path, records: Sequence[Mapping[str, Any]]) -> dict[str, list[dict[str, Any]]]:

@@ -109,19 +109,23 @@ def reused_record(entry: Entry, path: Path, found: RunRecord, *, root: Path) -> 
             "reused_from": os.path.relpath(path.parent, root)}  # fmt: skip
 
 
-def training_seconds(run: Path) -> float:
-    """Seconds the run in folder `run` trained, over all its sessions: metrics.jsonl's elapsed_s restarts at each
-    --resume, so the total is the sum of each session's last value (a resumed run's own wall time would miss the
-    earlier)."""
-    total, last = 0.0, 0.0
-    for line in (run / "metrics.jsonl").read_text().splitlines():
-        elapsed = json.loads(line).get("elapsed_s")
-        if elapsed is None:
-            continue
-        if elapsed < last:  # a new session began
-            total += last
+def training_clock(rows: list[Mapping[str, Any]]) -> list[float]:
+    """Seconds trained by each row (in order) of a run's metrics rows that have "elapsed_s", over all its sessions:
+    elapsed_s restarts at each --resume, so a session's clock starts from where the previous one ended."""
+    clock, total, last = [], 0.0, 0.0
+    for r in rows:
+        elapsed = r["elapsed_s"]
+        total += elapsed - last if elapsed >= last else elapsed  # a smaller value: a new session began
         last = elapsed
-    return total + last
+        clock.append(total)
+    return clock
+
+
+def training_seconds(run: Path) -> float:
+    """Seconds the run in folder `run` trained, over all its sessions (a resumed run's own wall time would miss the
+    earlier ones)."""
+    rows = [r for r in map(json.loads, (run / "metrics.jsonl").read_text().splitlines()) if "elapsed_s" in r]
+    return (training_clock(rows) or [0.0])[-1]
 
 
 def last_samples_per_s(run: Path) -> float | None:

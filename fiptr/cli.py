@@ -302,20 +302,27 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from fiptr.train import CHECKPOINT, train
     from simdata.config import apply_overrides
     from simdata.datasets import dataset_kind
+    from simdata.nuscenes.export import read_export_record
     from simdata.storage import DatasetError, read_manifest
 
     flags = {"--preset": args.preset, "--input": args.input, "--encoder": args.encoder, "--steps": args.steps}
     try:
+        kind = dataset_kind(args.data)
+        # a run config holds no grid: a nuScenes folder that is not an export takes it from --preset
+        raw_nuscenes = kind == "nuscenes" and read_export_record(args.data) is None
         if args.config is not None:
-            given = [f for f, v in flags.items() if v is not None]
+            given = [f for f, v in flags.items() if v is not None and not (f == "--preset" and raw_nuscenes)]
             if given:
                 fail(parser, f"--config {args.config}: holds the whole run config; {given[0]} would be ignored "
                              "(use --set KEY=VALUE to change a field)")  # fmt: skip
+            if raw_nuscenes and args.preset is None:
+                fail(parser, f"--data {args.data}: a nuScenes folder that is not an export; with --config, pass "
+                             "--preset to name its grid, window and image size")  # fmt: skip
             run = apply_overrides(read_run_config(args.config), args.set)
         else:
             chosen = {k: v for k, v in (("input", args.input), ("encoder", args.encoder)) if v is not None}
             run = resolve_run_config(args.preset or "small", steps=args.steps, sets=args.set, **chosen)
-        if dataset_kind(args.data) == "simbev":
+        if kind == "simbev":
             read_manifest(args.data)  # a broken manifest is a one-line error before any work
     except (ValueError, DatasetError) as e:
         fail(parser, str(e))
@@ -434,7 +441,8 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
                    help="dataset folder (fiptr generate) or a nuScenes-format folder (read with --preset's grid, "
                    "window and image size unless it is an export)")  # fmt: skip
     p.add_argument("--out", type=Path, required=True, help="run folder: metrics.jsonl, checkpoint.pt")
-    p.add_argument("--preset", choices=sorted(RUN_PRESETS), help="the config's preset (default: small)")
+    p.add_argument("--preset", choices=sorted(RUN_PRESETS), help="the config's preset (default: small); with "
+                   "--config, only the grid of a nuScenes folder that is not an export")  # fmt: skip
     p.add_argument("--steps", type=positive_int)
     p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:1, ...")
     p.add_argument("--input", choices=INPUTS, help="default: cameras")

@@ -426,6 +426,30 @@ def test_reader_needs_a_config_for_real_nuscenes(tmp_path):
         NuScenesDataset(tmp_path / "mini", "train")
 
 
+def test_train_with_a_run_config_takes_a_raw_folders_grid_from_preset(export, tmp_path, capsys, monkeypatch):
+    from fiptr.cli import main
+    from fiptr.config import RUN_PRESETS
+    from simdata.config import to_dict
+
+    write_miniature(tmp_path / "mini")
+    (tmp_path / "run.json").write_text(json.dumps(to_dict(RUN_PRESETS["tiny"])))
+    config = ["--out", str(tmp_path / "r"), "--config", str(tmp_path / "run.json")]
+
+    def refused(*argv: str) -> str:
+        with pytest.raises(SystemExit) as e:
+            main(["train", *argv])
+        assert e.value.code == 2
+        return capsys.readouterr().err
+
+    assert "not an export; with --config, pass --preset" in refused("--data", str(tmp_path / "mini"), *config)
+    _, nusc = export  # an export carries its own grid: --preset would be ignored
+    assert "--preset would be ignored" in refused("--data", str(nusc), *config, "--preset", "tiny")
+    seen: dict = {}
+    monkeypatch.setattr("fiptr.train.train", lambda run, data, out, **kw: seen.update(run=run, **kw) or {})
+    assert main(["train", "--data", str(tmp_path / "mini"), *config, "--preset", "tiny", "--quiet"]) == 0
+    assert seen["data_config"] == DATA_PRESETS["tiny"] and seen["run"] == RUN_PRESETS["tiny"]
+
+
 def test_cli_export_and_eval(export, tmp_path):
     _, nusc = export
     run = [sys.executable, "-m", "fiptr"]

@@ -9,7 +9,8 @@ from functools import partial
 from pathlib import Path
 
 from benchmarks.suites import SPEED, SUITES
-from fiptr.cli import ArgumentParser, device_name, fail, non_negative_int, positive_int, reporting_failures
+from fiptr.cli import reporting_failures
+from fiptr.cli_args import ArgumentParser, device_name, fail, non_negative_int, positive_int
 from simdata.config import DATA_PRESETS
 
 

@@ -8,7 +8,9 @@ from __future__ import annotations
 import multiprocessing as mp
 import platform
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -17,6 +19,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from simdata.blas import PINNED_CORE, blas_core, generation_core, pinnable, pinned_environment
 from simdata.cameras import build_rig
 from simdata.config import SCENARIOS, CameraConfig, DatasetConfig, to_dict
 from simdata.lock import SETUP_LOCK, folder_lock
@@ -161,7 +164,11 @@ def simulate_and_render(cfg: DatasetConfig, spec: EpisodeSpec) -> tuple[dict[str
     return arrays, {"simulate_s": t1 - t0, "render_s": t2 - t1}
 
 
-def _write_episode(job: tuple[DatasetConfig, EpisodeSpec, str]) -> tuple[EpisodeRecord, dict[str, float]]:
+EpisodeJob = tuple[DatasetConfig, EpisodeSpec, str]  # the config, the episode, the dataset folder
+EpisodeResult = tuple[EpisodeRecord, dict[str, float]]  # its record, and timings
+
+
+def _write_episode(job: EpisodeJob) -> EpisodeResult:
     cfg, spec, root = job
     arrays, timing = simulate_and_render(cfg, spec)
     path = Path(root) / spec.file
@@ -180,8 +187,35 @@ def _write_episode(job: tuple[DatasetConfig, EpisodeSpec, str]) -> tuple[Episode
     }, timing
 
 
+def run_episodes(jobs: list[EpisodeJob], workers: int, collect: Callable[[EpisodeResult], None]) -> None:
+    """Make each job's shard, handing each result to `collect` as it comes: here where one worker is asked for and
+    this process runs the pinned BLAS kernels already (or none can be pinned), else in spawned worker processes (a
+    fresh interpreter shares no torch/OpenMP state with the parent, and loads its OpenBLAS pinned: simdata.blas)."""
+    if (workers <= 1 or len(jobs) <= 1) and (not pinnable() or blas_core() == PINNED_CORE):
+        for job in jobs:
+            collect(_write_episode(job))
+        return
+    if not jobs:
+        return
+    spawn = mp.get_context("spawn")
+    with pinned_environment(), ProcessPoolExecutor(max(1, min(workers, len(jobs))), mp_context=spawn) as pool:
+        futures = [pool.submit(_write_episode, job) for job in jobs]
+        try:
+            for future in as_completed(futures):
+                collect(future.result())
+        except BrokenProcessPool as e:
+            raise RuntimeError(
+                "a generator worker process died; a script that calls generate_dataset must do so "
+                'under `if __name__ == "__main__":`, which spawned workers need'
+            ) from e
+        finally:
+            for future in futures:
+                future.cancel()
+
+
 def package_versions() -> dict[str, str]:
-    out = {"python": platform.python_version()}
+    """What made the bytes (the manifest's `versions`): the packages, and the BLAS kernels (simdata.blas)."""
+    out = {"python": platform.python_version(), "openblas_core": generation_core()}
     for pkg in ("fiptr", "highway-env", "gymnasium", "numpy", "opencv-python-headless"):
         try:
             out[pkg] = metadata.version(pkg)
@@ -223,7 +257,7 @@ def _generate(cfg: DatasetConfig, out: Path, *, workers: int, preset: str | None
                dynamic_ncols=True)  # fmt: skip
     frames = 0
 
-    def collect(result: tuple[EpisodeRecord, dict[str, float]]) -> None:
+    def collect(result: EpisodeResult) -> None:
         nonlocal frames
         rec, _ = result
         write_record(out, rec)  # after the shard: a record always names a whole file
@@ -232,14 +266,7 @@ def _generate(cfg: DatasetConfig, out: Path, *, workers: int, preset: str | None
         bar.set_postfix(frames=frames, fps=f"{frames / (time.perf_counter() - start):.1f}")
         bar.update()
 
-    if workers <= 1 or len(todo) <= 1:
-        for job in todo:
-            collect(_write_episode(job))
-    else:
-        # spawn, not fork: a fresh interpreter per worker shares no torch/OpenMP state with the parent.
-        with mp.get_context("spawn").Pool(min(workers, len(todo))) as pool:
-            for result in pool.imap_unordered(_write_episode, todo):
-                collect(result)
+    run_episodes(todo, workers, collect)
     bar.close()
     records.sort(key=lambda r: r["index"])
     if shard.count > 1:

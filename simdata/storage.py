@@ -150,9 +150,8 @@ def sha256_file(path: Path) -> str:
 
 def dataset_digest(manifest: Manifest) -> str:
     """SHA-256 of what a dataset holds: each episode's file, split and shard checksum (not when or where it was
-    generated), so the same seed and config give the same digest wherever the bytes are the same: on one kind of
-    CPU with the same packages. Not across CPUs: OpenBLAS picks its matrix kernels by CPU, so `small` generated on
-    an AVX2 machine has another digest than on an AVX-512 one unless OPENBLAS_CORETYPE=Haswell (docs/conventions.md)."""
+    generated), so the same seed and config give the same digest wherever the bytes are the same: with the same
+    packages on any x86 CPU with AVX2, whose BLAS kernels the generator pins (simdata.blas, docs/conventions.md)."""
     held = [(e["file"], e["split"], e["sha256"]) for e in manifest["episodes"]]
     return hashlib.sha256(json.dumps(held).encode()).hexdigest()
 

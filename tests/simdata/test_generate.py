@@ -2,6 +2,9 @@
 
 import dataclasses
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -15,7 +18,7 @@ from simdata.dataset import SimBEVDataset
 from simdata.generate import plan_episodes, scenario_sequence, visible_pixels
 from simdata.geometry import box_corners, invert_pose, transform_boxes
 from simdata.sample import frame_slice
-from simdata.storage import load_shard
+from simdata.storage import dataset_digest, load_shard, read_manifest
 
 CFG = dataclasses.replace(
     DATA_PRESETS["tiny"], episodes=3, sim=dataclasses.replace(DATA_PRESETS["tiny"].sim, frames_per_episode=9)
@@ -37,6 +40,44 @@ def test_same_seed_gives_bit_identical_shards_and_manifest(generated):
     assert (a / "manifest.json").read_bytes() == (b / "manifest.json").read_bytes()
     for rec in json.loads((a / "manifest.json").read_text())["episodes"]:
         assert (a / rec["file"]).read_bytes() == (b / rec["file"]).read_bytes()
+
+
+def test_the_bytes_do_not_hang_on_which_blas_kernels_the_cpu_picks(tmp_path):
+    """highway-env's dynamics run through numpy's OpenBLAS, whose AVX-512 kernels round differently from the
+    others: the generator simulates with the pinned kernels (simdata.blas) whatever its parent process loaded.
+    On an AVX-512 CPU the two runs below differed before the pin (SkylakeX against Sandybridge kernels); elsewhere
+    they agreed already, and the manifest names the core the episodes were made with."""
+    from simdata.blas import PINNED_CORE, blas_core, pinnable
+
+    digests = []
+    for core in (None, "Sandybridge"):
+        env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_CORETYPE"}
+        if core:
+            env["OPENBLAS_CORETYPE"] = core
+        out = tmp_path / (core or "native")
+        flags = ["--preset", "tiny", "--episodes", "3", "--set", "sim.frames_per_episode=9", "--quiet"]
+        done = subprocess.run([sys.executable, "-m", "fiptr", "generate", "--out", str(out), *flags], env=env,
+                              capture_output=True, text=True, timeout=600)  # fmt: skip
+        assert done.returncode == 0, done.stderr[-2000:]
+        manifest = read_manifest(out)
+        digests.append(dataset_digest(manifest))
+        assert manifest["versions"]["openblas_core"] == (PINNED_CORE if pinnable() else blas_core() or "unknown")
+    assert digests[0] == digests[1]
+
+
+def test_a_script_without_a_main_guard_gets_a_clear_error_not_a_hang(tmp_path):
+    script = tmp_path / "make.py"  # spawned workers import the script again, so it would generate again in each
+    script.write_text(
+        "import dataclasses\n"
+        "from simdata.config import DATA_PRESETS\n"
+        "from simdata.generate import generate_dataset\n"
+        "cfg = dataclasses.replace(DATA_PRESETS['tiny'], episodes=2)\n"
+        f"generate_dataset(cfg, {str(tmp_path / 'ds')!r}, workers=2, progress=False)\n"
+    )
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 1
+    assert done.stderr.splitlines()[-1].startswith("RuntimeError: a generator worker process died")
+    assert 'under `if __name__ == "__main__":`' in done.stderr.splitlines()[-1]
 
 
 def test_plan_mixes_scenarios_and_holds_out_val_and_test():

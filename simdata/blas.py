@@ -1,0 +1,71 @@
+"""The BLAS kernels a dataset is computed with, pinned, so that the same seed gives the same bytes on any x86 CPU.
+
+numpy's OpenBLAS picks its kernels by CPU (SkylakeX on AVX-512, Haswell on AVX2 and AMD Zen), and they round
+differently. highway-env's vehicle dynamics and lane geometry run through them (`np.dot` of 2-vectors,
+`np.linalg.norm`, `R @ p`), so the simulation itself drifted by 1e-15 m between CPUs and, unpinned, `small` had
+the digest e812769b… on AVX-512 machines and 3ff6203e… on AVX2 ones (Nehalem's kernels gave a third). OpenBLAS
+reads OPENBLAS_CORETYPE once, when it loads, so the generator simulates in worker processes started with it
+(simdata.generate); a process whose OpenBLAS runs the pinned kernels already may generate in-process.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import platform
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+PINNED_CORE = "Haswell"  # what AVX2 and Zen CPUs run unpinned, so their datasets keep their digests
+
+
+def blas_core() -> str | None:
+    """The core type this process's OpenBLAS (the one numpy's wheel ships) runs, e.g. "SkylakeX"; None where
+    numpy links another BLAS or the library cannot be asked."""
+    import numpy as np
+
+    libs = Path(np.__file__).parent.with_name("numpy.libs")
+    for lib in sorted(libs.glob("libscipy_openblas*.so")) if libs.is_dir() else []:
+        try:
+            ask = ctypes.CDLL(str(lib)).scipy_openblas_get_corename64_
+        except (OSError, AttributeError):
+            continue
+        ask.restype = ctypes.c_char_p
+        name = ask()
+        return name.decode() if name else None
+    return None
+
+
+def pinnable() -> bool:
+    """Whether the pin applies here: an x86 CPU with AVX2 and FMA (OpenBLAS takes a forced core type without
+    checking: Haswell's kernels elsewhere would be illegal instructions) whose numpy runs the OpenBLAS it ships."""
+    return platform.machine().lower() in ("x86_64", "amd64") and _has_avx2_fma() and blas_core() is not None
+
+
+def _has_avx2_fma() -> bool:
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__ as features  # type: ignore[attr-defined]
+    except ImportError:  # numpy 1
+        from numpy.core._multiarray_umath import __cpu_features__ as features  # type: ignore[attr-defined,no-redef]
+    return bool(features.get("AVX2") and features.get("FMA3"))
+
+
+def generation_core() -> str:
+    """The core the generator's simulation and rendering run with here (what the manifest records)."""
+    return PINNED_CORE if pinnable() else (blas_core() or "unknown")
+
+
+@contextmanager
+def pinned_environment() -> Iterator[None]:
+    """OPENBLAS_CORETYPE set to the pinned core while worker processes are started (they inherit the
+    environment; this process's own OpenBLAS has loaded already and keeps its kernels)."""
+    before = os.environ.get("OPENBLAS_CORETYPE")
+    os.environ["OPENBLAS_CORETYPE"] = PINNED_CORE
+    try:
+        yield
+    finally:
+        if before is None:
+            del os.environ["OPENBLAS_CORETYPE"]
+        else:
+            os.environ["OPENBLAS_CORETYPE"] = before

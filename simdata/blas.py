@@ -25,15 +25,18 @@ def blas_core() -> str | None:
     numpy links another BLAS or the library cannot be asked."""
     import numpy as np
 
-    libs = Path(np.__file__).parent.with_name("numpy.libs")
-    for lib in sorted(libs.glob("libscipy_openblas*.so")) if libs.is_dir() else []:
+    libs = Path(np.__file__).parent.with_name("numpy.libs")  # where the Linux wheels keep it (numpy 2 and 1)
+    for lib in sorted(libs.glob("lib*openblas*.so*")) if libs.is_dir() else []:
         try:
-            ask = ctypes.CDLL(str(lib)).scipy_openblas_get_corename64_
-        except (OSError, AttributeError):
+            loaded = ctypes.CDLL(str(lib))  # the library numpy has loaded already: the same handle
+        except OSError:
             continue
-        ask.restype = ctypes.c_char_p
-        name = ask()
-        return name.decode() if name else None
+        for symbol in ("scipy_openblas_get_corename64_", "openblas_get_corename64_", "openblas_get_corename"):
+            ask = getattr(loaded, symbol, None)
+            if ask is not None:
+                ask.restype = ctypes.c_char_p
+                name = ask()
+                return name.decode() if name else None
     return None
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import ctypes
 import os
 import platform
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -57,6 +58,30 @@ def _has_avx2_fma() -> bool:
 def generation_core() -> str:
     """The core the generator's simulation and rendering run with here (what the manifest records)."""
     return PINNED_CORE if pinnable() else (blas_core() or "unknown")
+
+
+def pin_before_numpy() -> None:
+    """Pin this process's own OpenBLAS, for a process that generates in-process and has not loaded numpy yet: the
+    test suite (tests/conftest.py), whose fault-injection tests patch the generator in-process and must make the
+    bytes that spawned workers make. A no-op where the pin does not apply (no AVX2 and FMA, or not Linux x86)."""
+    flags = _linux_cpu_flags()
+    if not {"avx2", "fma"} <= flags or os.environ.get("OPENBLAS_CORETYPE") == PINNED_CORE:
+        return
+    if "numpy" in sys.modules:
+        raise RuntimeError("simdata.blas.pin_before_numpy: numpy is loaded already, so its OpenBLAS keeps the kernels "
+                           f"it picked; set OPENBLAS_CORETYPE={PINNED_CORE} before anything imports numpy")  # fmt: skip
+    os.environ["OPENBLAS_CORETYPE"] = PINNED_CORE
+
+
+def _linux_cpu_flags() -> set[str]:
+    if platform.system() != "Linux" or platform.machine().lower() not in ("x86_64", "amd64"):
+        return set()
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return set()
+    line = next((ln for ln in text.splitlines() if ln.startswith("flags")), "")
+    return set(line.partition(":")[2].split())
 
 
 @contextmanager

@@ -5,6 +5,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,6 +21,7 @@ from simdata.geometry import box_corners, invert_pose, transform_boxes
 from simdata.sample import frame_slice
 from simdata.storage import dataset_digest, load_shard, read_manifest
 
+SOURCE = Path(__file__).resolve().parents[2]  # the code under test, for the subprocesses
 CFG = dataclasses.replace(
     DATA_PRESETS["tiny"], episodes=3, sim=dataclasses.replace(DATA_PRESETS["tiny"].sim, frames_per_episode=9)
 )
@@ -51,7 +53,7 @@ def test_the_bytes_do_not_hang_on_which_blas_kernels_the_cpu_picks(tmp_path):
 
     digests = []
     for core in (None, "Sandybridge"):
-        env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_CORETYPE"}
+        env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_CORETYPE"} | {"PYTHONPATH": str(SOURCE)}
         if core:
             env["OPENBLAS_CORETYPE"] = core
         out = tmp_path / (core or "native")
@@ -74,7 +76,8 @@ def test_a_script_without_a_main_guard_gets_a_clear_error_not_a_hang(tmp_path):
         "cfg = dataclasses.replace(DATA_PRESETS['tiny'], episodes=2)\n"
         f"generate_dataset(cfg, {str(tmp_path / 'ds')!r}, workers=2, progress=False)\n"
     )
-    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
+    env = dict(os.environ, PYTHONPATH=str(SOURCE))
+    done = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 1
     assert done.stderr.splitlines()[-1].startswith("RuntimeError: a generator worker process died")
     assert 'under `if __name__ == "__main__":`' in done.stderr.splitlines()[-1]

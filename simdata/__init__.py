@@ -4,8 +4,9 @@
     generate_dataset(DATA_PRESETS["tiny"], Path("data/tiny"))
     loader = DataLoader(SimBEVDataset("data/tiny", "train"), batch_size=4, collate_fn=collate)
 
-The names are imported on first use (PEP 562): generation workers import simdata and must not pay for torch,
-which the dataset needs.
+Generation runs in spawned worker processes (with the BLAS kernels pinned, simdata.blas), so a script calls
+generate_dataset under `if __name__ == "__main__":`. The names are imported on first use (PEP 562): generation
+workers import simdata and must not pay for torch, which the dataset needs.
 """
 
 from __future__ import annotations

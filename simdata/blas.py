@@ -42,17 +42,15 @@ def blas_core() -> str | None:
 
 
 def pinnable() -> bool:
-    """Whether the pin applies here: an x86 CPU with AVX2 and FMA (OpenBLAS takes a forced core type without
-    checking: Haswell's kernels elsewhere would be illegal instructions) whose numpy runs the OpenBLAS it ships."""
-    return platform.machine().lower() in ("x86_64", "amd64") and _has_avx2_fma() and blas_core() is not None
+    """Whether the pin applies here: a CPU that runs Haswell's kernels whose numpy runs the OpenBLAS it ships (the
+    Linux wheels' numpy.libs, the only place blas_core looks)."""
+    return _runs_haswell_kernels() and blas_core() is not None
 
 
-def _has_avx2_fma() -> bool:
-    try:
-        from numpy._core._multiarray_umath import __cpu_features__ as features  # type: ignore[attr-defined]
-    except ImportError:  # numpy 1
-        from numpy.core._multiarray_umath import __cpu_features__ as features  # type: ignore[attr-defined,no-redef]
-    return bool(features.get("AVX2") and features.get("FMA3"))
+def _runs_haswell_kernels() -> bool:
+    """Linux x86 with AVX2 and FMA, read from /proc/cpuinfo (so without numpy): OpenBLAS takes a forced core type
+    without checking, and Haswell's kernels elsewhere would be illegal instructions."""
+    return {"avx2", "fma"} <= _linux_cpu_flags()
 
 
 def generation_core() -> str:
@@ -64,8 +62,7 @@ def pin_before_numpy() -> None:
     """Pin this process's own OpenBLAS, for a process that generates in-process and has not loaded numpy yet: the
     test suite (tests/conftest.py), whose fault-injection tests patch the generator in-process and must make the
     bytes that spawned workers make. A no-op where the pin does not apply (no AVX2 and FMA, or not Linux x86)."""
-    flags = _linux_cpu_flags()
-    if not {"avx2", "fma"} <= flags or os.environ.get("OPENBLAS_CORETYPE") == PINNED_CORE:
+    if not _runs_haswell_kernels() or os.environ.get("OPENBLAS_CORETYPE") == PINNED_CORE:
         return
     if "numpy" in sys.modules:
         raise RuntimeError("simdata.blas.pin_before_numpy: numpy is loaded already, so its OpenBLAS keeps the kernels "

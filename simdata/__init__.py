@@ -4,8 +4,9 @@
     generate_dataset(DATA_PRESETS["tiny"], Path("data/tiny"))
     loader = DataLoader(SimBEVDataset("data/tiny", "train"), batch_size=4, collate_fn=collate)
 
-Generation runs in spawned worker processes (with the BLAS kernels pinned, simdata.blas), so a script calls
-generate_dataset under `if __name__ == "__main__":`. The names are imported on first use (PEP 562): generation
+Generation runs in spawned worker processes (with the BLAS kernels pinned, simdata.blas), and so does the
+nuScenes export where this process runs other kernels, so a script calls generate_dataset and export_nuscenes
+under `if __name__ == "__main__":`. The names are imported on first use (PEP 562): generation
 workers import simdata and must not pay for torch, which the dataset needs.
 """
 

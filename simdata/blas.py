@@ -5,20 +5,27 @@ differently. highway-env's vehicle dynamics and lane geometry run through them (
 `np.linalg.norm`, `R @ p`), so the simulation itself drifted by 1e-15 m between CPUs and, unpinned, `small` had
 the digest e812769b… on AVX-512 machines and 3ff6203e… on AVX2 ones (Nehalem's kernels gave a third). OpenBLAS
 reads OPENBLAS_CORETYPE once, when it loads, so the generator simulates in worker processes started with it
-(simdata.generate); a process whose OpenBLAS runs the pinned kernels already may generate in-process.
+(simdata.generate) and the nuScenes export runs in one (call_pinned); a process whose OpenBLAS runs the pinned
+kernels already computes in-process.
 """
 
 from __future__ import annotations
 
 import ctypes
+import multiprocessing as mp
 import os
 import platform
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any, TypeVar
 
 PINNED_CORE = "Haswell"  # what AVX2 and Zen CPUs run unpinned, so their datasets keep their digests
+MAIN_GUARD = '{caller} starts worker processes, so a script that calls it must do so under `if __name__ == "__main__":`'
+R = TypeVar("R")
 
 
 def blas_core() -> str | None:
@@ -94,3 +101,32 @@ def pinned_environment() -> Iterator[None]:
             del os.environ["OPENBLAS_CORETYPE"]
         else:
             os.environ["OPENBLAS_CORETYPE"] = before
+
+
+def must_spawn(caller: str) -> bool:
+    """Whether pinned work must run in spawned processes here: the pin applies and this process's OpenBLAS runs
+    other kernels. Refused in a spawned worker that is still importing its parent's main script: a script that
+    calls `caller` without a main guard would otherwise run it again, whole, in each worker."""
+    if getattr(mp.current_process(), "_inheriting", False):  # what multiprocessing itself checks (spawn.py)
+        raise RuntimeError(MAIN_GUARD.format(caller=caller))
+    return pinnable() and blas_core() != PINNED_CORE
+
+
+@contextmanager
+def pinned_pool(workers: int, caller: str) -> Iterator[ProcessPoolExecutor]:
+    """`workers` spawned processes whose OpenBLAS loads pinned (a fresh interpreter also shares no torch/OpenMP
+    state with this one); a worker that dies is a one-line error naming the likeliest cause."""
+    with pinned_environment(), ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        try:
+            yield pool
+        except BrokenProcessPool as e:
+            raise RuntimeError(f"a worker process of {caller} died; " + MAIN_GUARD.format(caller=caller)) from e
+
+
+def call_pinned(caller: str, fn: Callable[..., R], *args: Any, **kwargs: Any) -> R:
+    """fn(*args, **kwargs) computed with the pinned kernels: here where this process runs them already (or none can
+    be pinned), else in one spawned process (fn, its arguments, result and exceptions must pickle)."""
+    if not must_spawn(caller):
+        return fn(*args, **kwargs)
+    with pinned_pool(1, caller) as pool:
+        return pool.submit(fn, *args, **kwargs).result()

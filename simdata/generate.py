@@ -5,12 +5,10 @@ shards and their merge: simdata.shards.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import platform
 import time
 from collections.abc import Callable, Mapping
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
+from concurrent.futures import as_completed
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -19,7 +17,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from simdata.blas import PINNED_CORE, blas_core, generation_core, pinnable, pinned_environment
+from simdata.blas import generation_core, must_spawn, pinned_pool
 from simdata.cameras import build_rig
 from simdata.config import SCENARIOS, CameraConfig, DatasetConfig, to_dict
 from simdata.lock import SETUP_LOCK, folder_lock
@@ -189,25 +187,19 @@ def _write_episode(job: EpisodeJob) -> EpisodeResult:
 
 def run_episodes(jobs: list[EpisodeJob], workers: int, collect: Callable[[EpisodeResult], None]) -> None:
     """Make each job's shard, handing each result to `collect` as it comes: here where one worker is asked for and
-    this process runs the pinned BLAS kernels already (or none can be pinned), else in spawned worker processes (a
-    fresh interpreter shares no torch/OpenMP state with the parent, and loads its OpenBLAS pinned: simdata.blas)."""
-    if (workers <= 1 or len(jobs) <= 1) and (not pinnable() or blas_core() == PINNED_CORE):
+    this process runs the pinned BLAS kernels already (or none can be pinned), else in spawned worker processes
+    (simdata.blas.pinned_pool)."""
+    if (workers <= 1 or len(jobs) <= 1) and not must_spawn("generate_dataset"):
         for job in jobs:
             collect(_write_episode(job))
         return
     if not jobs:
         return
-    spawn = mp.get_context("spawn")
-    with pinned_environment(), ProcessPoolExecutor(max(1, min(workers, len(jobs))), mp_context=spawn) as pool:
+    with pinned_pool(max(1, min(workers, len(jobs))), "generate_dataset") as pool:
         futures = [pool.submit(_write_episode, job) for job in jobs]
         try:
             for future in as_completed(futures):
                 collect(future.result())
-        except BrokenProcessPool as e:
-            raise RuntimeError(
-                "a generator worker process died; a script that calls generate_dataset must do so "
-                'under `if __name__ == "__main__":`, which spawned workers need'
-            ) from e
         finally:
             for future in futures:
                 future.cancel()

@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from simdata.blas import call_pinned, generation_core
 from simdata.cameras import CAMERA_NAMES, CameraRig
 from simdata.config import CLASSES, DatasetConfig, from_dict
 from simdata.geometry import VX, VY, YAW, invert_pose, transform_boxes, yaw_of
@@ -254,10 +255,14 @@ def building(out: Path) -> Iterator[Path]:
 
 
 def export_nuscenes(data: Path, out: Path, *, version: str = "v1.0-trainval", progress: bool = True) -> dict[str, Any]:
-    """Write dataset `data` as a nuScenes-format folder `out` (module docstring); return fiptr_export.json."""
+    """Write dataset `data` as a nuScenes-format folder `out` (module docstring); return fiptr_export.json. Its
+    transforms run with the generator's pinned BLAS kernels (simdata.blas), so its bytes do not depend on the CPU."""
+    return call_pinned("export_nuscenes", _export, Path(data), Path(out), version, progress)
+
+
+def _export(data: Path, out: Path, version: str, progress: bool) -> dict[str, Any]:
     if version not in VERSIONS:
         raise ValueError(f"--version: expected one of {', '.join(VERSIONS)}, got {version!r}")
-    data, out = Path(data), Path(out)
     manifest = read_manifest(data)
     cfg = from_dict(DatasetConfig, manifest["config"])
     if abs(cfg.sim.keyframe_s * 1e6 - KEYFRAME_US) > 0.5:
@@ -277,7 +282,8 @@ def export_nuscenes(data: Path, out: Path, *, version: str = "v1.0-trainval", pr
         splits = {s: [names[r["index"]] for r in records if r["split"] == s] for s in ("train", "val", "test")}
         write_file(tmp, f"{version}/{SPLITS_FILE}", json_bytes(splits))
         summary = {"format": EXPORT_FORMAT, "version": version, "source": str(data.resolve()),
-                   "source_digest": dataset_digest(manifest), "config": manifest["config"],
+                   "source_digest": dataset_digest(manifest), "openblas_core": generation_core(),
+                   "config": manifest["config"],
                    "scenes": {names[r["index"]]: {"episode": r["index"], "split": r["split"],
                                                        "scenario": r["scenario"]} for r in records}}  # fmt: skip
         write_file(tmp, EXPORT_RECORD, json_bytes(summary))

@@ -16,7 +16,7 @@ from fiptr.evaluate import evaluate
 from simdata.cameras import build_rig
 from simdata.config import DATA_PRESETS
 from simdata.dataset import SimBEVDataset
-from simdata.generate import plan_episodes, scenario_sequence, visible_pixels
+from simdata.generate import generate_dataset, plan_episodes, scenario_sequence, visible_pixels
 from simdata.geometry import box_corners, invert_pose, transform_boxes
 from simdata.sample import frame_slice
 from simdata.storage import dataset_digest, load_shard, read_manifest
@@ -29,8 +29,6 @@ CFG = dataclasses.replace(
 
 @pytest.fixture(scope="module")
 def generated(tmp_path_factory):
-    from simdata.generate import generate_dataset
-
     root = tmp_path_factory.mktemp("gen")
     generate_dataset(CFG, root / "a", workers=1, progress=False)
     generate_dataset(CFG, root / "b", workers=2, progress=False)
@@ -67,20 +65,38 @@ def test_the_bytes_do_not_hang_on_which_blas_kernels_the_cpu_picks(tmp_path):
     assert digests[0] == digests[1]
 
 
-def test_a_script_without_a_main_guard_gets_a_clear_error_not_a_hang(tmp_path):
-    script = tmp_path / "make.py"  # spawned workers import the script again, so it would generate again in each
+@pytest.mark.parametrize("call", ["generate_dataset(cfg, OUT, workers=2, progress=False)",
+                                  "generate_dataset(cfg, OUT, workers=1, progress=False)",
+                                  "export_nuscenes(DATA, OUT, progress=False)"])  # fmt: skip
+def test_a_script_without_a_main_guard_gets_a_clear_error_not_a_hang(tmp_path, call):
+    """Spawned workers import the script again, so without a guard each would run the call again: two workers
+    always spawn; one generator worker, and the export, only where this process runs other kernels than the pin."""
+    from simdata.blas import pinnable
+
+    if "workers=2" not in call and not pinnable():
+        pytest.skip("the pin does not apply on this CPU, so nothing spawns")
+    cfg = dataclasses.replace(DATA_PRESETS["tiny"], episodes=2, sim=dataclasses.replace(DATA_PRESETS["tiny"].sim,
+                              frames_per_episode=9))  # fmt: skip
+    data = tmp_path / "data"
+    generate_dataset(cfg, data, workers=1, progress=False)
+    script = tmp_path / "make.py"
     script.write_text(
         "import dataclasses\n"
         "from simdata.config import DATA_PRESETS\n"
         "from simdata.generate import generate_dataset\n"
+        "from simdata.nuscenes.export import export_nuscenes\n"
         "cfg = dataclasses.replace(DATA_PRESETS['tiny'], episodes=2)\n"
-        f"generate_dataset(cfg, {str(tmp_path / 'ds')!r}, workers=2, progress=False)\n"
+        f"DATA, OUT = {str(data)!r}, {str(tmp_path / 'out')!r}\n"
+        f"{call}\n"
     )
-    env = dict(os.environ, PYTHONPATH=str(SOURCE))
+    env = dict(os.environ, PYTHONPATH=str(SOURCE), OPENBLAS_CORETYPE="Sandybridge")  # not the pinned kernels
     done = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=300)
-    assert done.returncode == 1
-    assert done.stderr.splitlines()[-1].startswith("RuntimeError: a generator worker process died")
-    assert 'under `if __name__ == "__main__":`' in done.stderr.splitlines()[-1]
+    assert done.returncode == 1, done.stderr[-2000:]
+    last = done.stderr.splitlines()[-1]
+    assert last.startswith("RuntimeError: a worker process of " + call.partition("(")[0] + " died"), last
+    assert 'under `if __name__ == "__main__":`' in last
+    if call.startswith("export"):
+        assert not (tmp_path / "out").exists()  # no worker ran the script's call through
 
 
 def test_plan_mixes_scenarios_and_holds_out_val_and_test():

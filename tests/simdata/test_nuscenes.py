@@ -34,6 +34,7 @@ from simdata.sample import frame_slice
 from simdata.storage import DatasetError, episode_path, load_shard, read_manifest
 
 CFG = DATA_PRESETS["tiny"]
+SOURCE = Path(__file__).resolve().parents[2]  # the code under test, for the subprocesses
 PIXEL_RULE = TargetRule(min_visibility=1, min_points=CFG.labels.min_visible_pixels)
 
 
@@ -273,6 +274,27 @@ def test_export_is_deterministic(export, tmp_path):
     for path in sorted(nusc.rglob("*")):
         if path.is_file():
             assert path.read_bytes() == (tmp_path / "again" / path.relative_to(nusc)).read_bytes(), path
+
+
+def test_the_export_does_not_hang_on_which_blas_kernels_the_cpu_picks(export, tmp_path):
+    """Its rotations go through numpy's OpenBLAS (np.linalg.norm), whose AVX-512 kernels round differently: on an
+    AVX-512 CPU the calibrated_sensor rows differed in the last digit before the export ran pinned (simdata.blas).
+    Here the fixture's export (pinned in-process, tests/conftest.py) and two exports under other kernels agree."""
+    from simdata.blas import generation_core
+
+    data, nusc = export
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_CORETYPE"} | {"PYTHONPATH": str(SOURCE)}
+    for core in (None, "Sandybridge"):
+        out = tmp_path / (core or "native")
+        command = [sys.executable, "-m", "fiptr", "export-nuscenes", str(data), "--out", str(out), "--version",
+                   "v1.0-mini", "--quiet"]  # fmt: skip
+        done = subprocess.run(command, env=env | ({"OPENBLAS_CORETYPE": core} if core else {}), capture_output=True,
+                              text=True, timeout=300)  # fmt: skip
+        assert done.returncode == 0, done.stderr[-2000:]
+        for path in sorted(nusc.rglob("*")):
+            if path.is_file():
+                assert path.read_bytes() == (out / path.relative_to(nusc)).read_bytes(), (core, path)
+    assert json.loads((nusc / "fiptr_export.json").read_text())["openblas_core"] == generation_core()
 
 
 def test_fiptr_trains_on_the_export_without_depth(export, tmp_path):

@@ -182,7 +182,8 @@ ABLATIONS = (PREDICTOR, ENCODERS, SHARED, MATCHING, BRANCHES)
 # The camera track with EfficientNet-Lite0's ImageNet weights (its stem and stride-2/4 stages frozen) against the
 # backbone trained from scratch, each for about an hour on the 2-core CPU with nothing beside it: a pretrained step
 # costs ~1.9x a scratch one (docs/model.md; 1.5x alone with two threads, docs/experiments.md), so 800 steps
-# against 1,500. With and without the auxiliary occupancy loss, which the scratch backbone needs to learn at all.
+# against 1,500. With and without the auxiliary occupancy loss, which the scratch backbone needed to learn at all at
+# model revision 1 (at revision 2 it does not: docs/experiments.md).
 # The BEVFormer pair trains the same 800 steps each: its question is the curve's shape (from scratch it takes off
 # only after 750-1,000 steps), not the hour.
 LITE0 = ("model.encoder.backbone=efficientnet-lite0", "model.encoder.backbone_frozen_stages=2")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import statistics
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypedDict
@@ -109,14 +110,24 @@ def reused_record(entry: Entry, path: Path, found: RunRecord, *, root: Path) -> 
             "reused_from": os.path.relpath(path.parent, root)}  # fmt: skip
 
 
+PAUSE_FACTOR, PAUSE_MIN_S = 20.0, 600.0  # slower than the run's median by this (contention: 5-10x) and this long
+
+
 def training_clock(rows: list[Mapping[str, Any]]) -> list[float]:
-    """Seconds trained by each row (in order) of a run's metrics rows that have "elapsed_s", over all its sessions:
-    elapsed_s restarts at each --resume, so a session's clock starts from where the previous one ended."""
-    clock, total, last = [], 0.0, 0.0
+    """Seconds trained by each row (in order) of a run's metrics rows that have "elapsed_s" and "step", over all its
+    sessions: elapsed_s restarts at each --resume, so a session's clock starts from where the previous one ended.
+    An interval between rows whose steps took over PAUSE_FACTOR times the run's median and that lasted over
+    PAUSE_MIN_S was spent stopped, not training (SIGSTOP, a laptop asleep), and counts at the median rate."""
+    intervals, last_s, last_step = [], 0.0, 0
     for r in rows:
         elapsed = r["elapsed_s"]
-        total += elapsed - last if elapsed >= last else elapsed  # a smaller value: a new session began
-        last = elapsed
+        intervals.append((elapsed - last_s if elapsed >= last_s else elapsed, max(r["step"] - last_step, 1)))
+        last_s, last_step = elapsed, r["step"]  # a smaller elapsed_s: a new session began
+    rate = statistics.median(s / n for s, n in intervals) if intervals else 0.0
+    clock, total = [], 0.0
+    for seconds, steps in intervals:
+        stopped = seconds > PAUSE_MIN_S and seconds > PAUSE_FACTOR * rate * steps
+        total += rate * steps if stopped else seconds
         clock.append(total)
     return clock
 

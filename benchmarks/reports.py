@@ -7,7 +7,7 @@ import statistics
 from pathlib import Path
 from typing import Any
 
-from benchmarks.records import METRIC_KEYS, RunRecord
+from benchmarks.records import METRIC_KEYS, RunRecord, trained_in, training_seconds
 from benchmarks.suites import Suite
 from simdata.storage import write_json_atomic, write_text_atomic
 
@@ -52,11 +52,21 @@ def _paper(p: dict[str, float], *keys: str) -> str:
     return " / ".join(str(p[k]) if k in p else "–" for k in keys) if p else "–"
 
 
+def with_training_seconds(out: Path, record: RunRecord) -> RunRecord:
+    """`record` with train_seconds read again from its run's metrics.jsonl where that is there, so that a fix to
+    the training clock (benchmarks.records.training_clock) reaches runs recorded before it."""
+    run = trained_in(out, record) if record.get("seed") is not None else None
+    if run is None or not (run / "metrics.jsonl").is_file():
+        return record
+    return {**record, "train_seconds": training_seconds(run)}
+
+
 def write_reports(out: Path, suite: Suite, records: list[RunRecord]) -> None:
     from benchmarks.curves import suite_curves, write_minutes_plot
     from benchmarks.plots import write_horizon_plot
     from benchmarks.scenarios import scenario_scores, scenario_tables, write_scenario_bars
 
+    records = [with_training_seconds(out, r) for r in records]
     summary = summarise(records)
     write_json_atomic(out / "results.json", {"suite": suite.name, "title": suite.title, "summary": summary,
                                              "records": records})  # fmt: skip

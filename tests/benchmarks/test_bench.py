@@ -1,6 +1,7 @@
 """fiptr-bench: the tiny suite runs every entry end to end with finite numbers, and a killed suite resumes
 without redoing finished runs."""
 
+import itertools
 import json
 import math
 
@@ -236,6 +237,18 @@ def test_training_seconds_add_up_the_sessions_of_a_resumed_run(tmp_path):
             {"step": 3, "elapsed_s": 2.0}, {"step": 4, "elapsed_s": 4.5}]  # fmt: skip
     (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     assert training_seconds(tmp_path) == 9.0 + 4.5
+
+
+def test_training_seconds_leave_out_a_pause_but_not_a_slow_stretch(tmp_path):
+    """Steps logged every 10 at 5 s a step; the process is stopped for 90 min between steps 40 and 50, and later
+    runs 10x slower for a while (another training beside it): the pause counts at the median rate, the slow
+    stretch as it was."""
+    seconds = [50.0] * 10  # the intervals that end at steps 10..100
+    seconds[4] += 90 * 60
+    seconds[7] = seconds[8] = 500.0
+    rows = [{"step": 10 * (i + 1), "elapsed_s": e} for i, e in enumerate(itertools.accumulate(seconds))]
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert training_seconds(tmp_path) == pytest.approx(8 * 50.0 + 2 * 500.0)
 
 
 def test_speed_suite_measures_each_row_and_resumes(data, tmp_path, monkeypatch):

@@ -1,5 +1,6 @@
 """The horizon curves average the per-frame metrics over seeds; the plot draws one line per entry."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -122,15 +123,17 @@ def test_a_suite_report_draws_its_runs_learning_curves_against_minutes(tmp_path,
     write_run(tmp_path / "other" / "runs" / "x" / "seed0", (50, 100), 0.2)
     metrics = {"iou_near": 0.5, "iou_far": 0.4, "vpq_near": 0.3, "vpq_far": 0.2}
     records: list[RunRecord]
-    records = [{"entry": "fiptr-oracle-bev", "track": "oracle-bev", "seed": 0, "metrics": metrics},
+    records = [{"entry": "fiptr-oracle-bev", "track": "oracle-bev", "seed": 0, "metrics": metrics,
+                "train_seconds": 6000.0},  # recorded by an older clock: the report reads the run's metrics again
                {"entry": "dense-oracle-bev", "track": "oracle-bev", "seed": 0, "metrics": metrics,
                 "reused_from": "other/runs/x/seed0"},
                {"entry": "static", "track": "true present", "seed": None, "metrics": metrics}]  # fmt: skip
     write_reports(out, SUITES["main"], records)
-    assert (
-        "![validation VPQ against training minutes, the mean over seeds](learning.png)"
-        in (out / "RESULTS.md").read_text()
-    )
+    report = (out / "RESULTS.md").read_text()
+    assert "![validation VPQ against training minutes, the mean over seeds](learning.png)" in report
+    seconds = [r.get("train_seconds") for r in json.loads((out / "results.json").read_text())["records"]]
+    assert seconds == [pytest.approx(600.0), pytest.approx(1200.0), None]  # 100 steps at 0.1, 0.2 min; static: none
+    assert "| fiptr-oracle-bev | oracle-bev | 1 | 50.0 | 40.0 | 30.0 | 20.0 | 10.0 |" in report
     img = cv2.imread(str(out / "learning.png"))
     assert img is not None and (out / "learning.svg").exists() == matplotlib
     if not matplotlib:  # both lines, in the first two series colours (BGR on disk)

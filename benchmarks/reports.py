@@ -56,9 +56,8 @@ def with_training_seconds(out: Path, record: RunRecord) -> RunRecord:
     """`record` with train_seconds read again from its run's metrics.jsonl where that is there, so that a fix to
     the training clock (benchmarks.records.training_clock) reaches runs recorded before it."""
     run = trained_in(out, record) if record.get("seed") is not None else None
-    if run is None or not (run / "metrics.jsonl").is_file():
-        return record
-    return {**record, "train_seconds": training_seconds(run)}
+    seconds = training_seconds(run) if run is not None and (run / "metrics.jsonl").is_file() else 0.0
+    return {**record, "train_seconds": seconds} if seconds > 0 else record
 
 
 def write_reports(out: Path, suite: Suite, records: list[RunRecord]) -> None:

@@ -1,7 +1,9 @@
-"""Hand-built episode shards for label and dataset tests (no simulator, no renderer)."""
+"""Hand-built episode shards for label and dataset tests (no simulator, no renderer), and the environment of a
+subprocess that runs the code under test."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +12,15 @@ from simdata.config import DatasetConfig, to_dict
 from simdata.generate import make_manifest
 from simdata.geometry import pose_matrix
 from simdata.storage import MANIFEST, EpisodeRecord, write_json_atomic, write_shard
+
+SOURCE = Path(__file__).resolve().parents[1]  # the code under test, for the subprocesses
+
+
+def blas_env(core: str | None) -> dict[str, str]:
+    """os.environ for a subprocess that runs the code under test with OpenBLAS core type `core`, or with the kernels
+    the CPU picks itself for None (tests/conftest.py pins this process's)."""
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_CORETYPE"} | {"PYTHONPATH": str(SOURCE)}
+    return env | ({"OPENBLAS_CORETYPE": core} if core else {})
 
 
 def make_shard(

@@ -257,12 +257,12 @@ def building(out: Path) -> Iterator[Path]:
 def export_nuscenes(data: Path, out: Path, *, version: str = "v1.0-trainval", progress: bool = True) -> dict[str, Any]:
     """Write dataset `data` as a nuScenes-format folder `out` (module docstring); return fiptr_export.json. Its
     transforms run with the generator's pinned BLAS kernels (simdata.blas), so its bytes do not depend on the CPU."""
+    if version not in VERSIONS:  # before a process is spawned for it
+        raise ValueError(f"--version: expected one of {', '.join(VERSIONS)}, got {version!r}")
     return call_pinned("export_nuscenes", _export, Path(data), Path(out), version, progress)
 
 
 def _export(data: Path, out: Path, version: str, progress: bool) -> dict[str, Any]:
-    if version not in VERSIONS:
-        raise ValueError(f"--version: expected one of {', '.join(VERSIONS)}, got {version!r}")
     manifest = read_manifest(data)
     cfg = from_dict(DatasetConfig, manifest["config"])
     if abs(cfg.sim.keyframe_s * 1e6 - KEYFRAME_US) > 0.5:

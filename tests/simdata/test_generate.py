@@ -2,10 +2,8 @@
 
 import dataclasses
 import json
-import os
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,8 +18,8 @@ from simdata.generate import generate_dataset, plan_episodes, scenario_sequence,
 from simdata.geometry import box_corners, invert_pose, transform_boxes
 from simdata.sample import frame_slice
 from simdata.storage import dataset_digest, load_shard, read_manifest
+from tests.helpers import blas_env
 
-SOURCE = Path(__file__).resolve().parents[2]  # the code under test, for the subprocesses
 CFG = dataclasses.replace(
     DATA_PRESETS["tiny"], episodes=3, sim=dataclasses.replace(DATA_PRESETS["tiny"].sim, frames_per_episode=9)
 )
@@ -51,13 +49,10 @@ def test_the_bytes_do_not_hang_on_which_blas_kernels_the_cpu_picks(tmp_path):
 
     digests = []
     for core in (None, "Sandybridge"):
-        env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_CORETYPE"} | {"PYTHONPATH": str(SOURCE)}
-        if core:
-            env["OPENBLAS_CORETYPE"] = core
         out = tmp_path / (core or "native")
         flags = ["--preset", "tiny", "--episodes", "3", "--set", "sim.frames_per_episode=9", "--quiet"]
-        done = subprocess.run([sys.executable, "-m", "fiptr", "generate", "--out", str(out), *flags], env=env,
-                              capture_output=True, text=True, timeout=600)  # fmt: skip
+        command = [sys.executable, "-m", "fiptr", "generate", "--out", str(out), *flags]
+        done = subprocess.run(command, env=blas_env(core), capture_output=True, text=True, timeout=600)
         assert done.returncode == 0, done.stderr[-2000:]
         manifest = read_manifest(out)
         digests.append(dataset_digest(manifest))
@@ -78,7 +73,8 @@ def test_a_script_without_a_main_guard_gets_a_clear_error_not_a_hang(tmp_path, c
     cfg = dataclasses.replace(DATA_PRESETS["tiny"], episodes=2, sim=dataclasses.replace(DATA_PRESETS["tiny"].sim,
                               frames_per_episode=9))  # fmt: skip
     data = tmp_path / "data"
-    generate_dataset(cfg, data, workers=1, progress=False)
+    if call.startswith("export"):
+        generate_dataset(cfg, data, workers=1, progress=False)
     script = tmp_path / "make.py"
     script.write_text(
         "import dataclasses\n"
@@ -89,7 +85,7 @@ def test_a_script_without_a_main_guard_gets_a_clear_error_not_a_hang(tmp_path, c
         f"DATA, OUT = {str(data)!r}, {str(tmp_path / 'out')!r}\n"
         f"{call}\n"
     )
-    env = dict(os.environ, PYTHONPATH=str(SOURCE), OPENBLAS_CORETYPE="Sandybridge")  # not the pinned kernels
+    env = blas_env("Sandybridge")  # not the pinned kernels
     done = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 1, done.stderr[-2000:]
     last = done.stderr.splitlines()[-1]

@@ -32,9 +32,9 @@ from simdata.nuscenes.schema import (
 from simdata.nuscenes.splits import MINI_TRAIN, MINI_VAL, TEST, TRAINVAL_TRAIN, TRAINVAL_VAL, official_split
 from simdata.sample import frame_slice
 from simdata.storage import DatasetError, episode_path, load_shard, read_manifest
+from tests.helpers import blas_env
 
 CFG = DATA_PRESETS["tiny"]
-SOURCE = Path(__file__).resolve().parents[2]  # the code under test, for the subprocesses
 PIXEL_RULE = TargetRule(min_visibility=1, min_points=CFG.labels.min_visible_pixels)
 
 
@@ -283,13 +283,12 @@ def test_the_export_does_not_hang_on_which_blas_kernels_the_cpu_picks(export, tm
     from simdata.blas import generation_core
 
     data, nusc = export
-    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_CORETYPE"} | {"PYTHONPATH": str(SOURCE)}
     for core in (None, "Sandybridge"):
         out = tmp_path / (core or "native")
         command = [sys.executable, "-m", "fiptr", "export-nuscenes", str(data), "--out", str(out), "--version",
                    "v1.0-mini", "--quiet"]  # fmt: skip
-        done = subprocess.run(command, env=env | ({"OPENBLAS_CORETYPE": core} if core else {}), capture_output=True,
-                              text=True, timeout=300)  # fmt: skip
+        done = subprocess.run(command, env=blas_env(core), capture_output=True, text=True,
+                              timeout=300)  # fmt: skip
         assert done.returncode == 0, done.stderr[-2000:]
         for path in sorted(nusc.rglob("*")):
             if path.is_file():

@@ -99,7 +99,7 @@ def learning_figure(curves: dict[str, dict[str, Any]], smoothed: dict[str, tuple
                             label=f"{label} {r}")  # fmt: skip
                 if c["stopped"]:
                     ax.axvline(c["stopped"]["best"]["step"], color="grey", linestyle=":", label="best")
-                ax.set(title=f"{name}: validation {label} (%)", xlabel="step", ylim=(0, 100))
+                ax.set(title=f"validation {label} (%)", xlabel="step", ylim=(0, 100))  # the row's name: its loss panel
                 ax.legend(frameon=False)
         fig.tight_layout()
     return fig

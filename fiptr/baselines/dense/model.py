@@ -85,7 +85,7 @@ class DenseBaseline(InstancePredictionModel):
 
 
 def build_dense_model(cfg: ModelConfig, data: DatasetConfig) -> DenseBaseline:
-    """The dense baseline on FipTR's encoder and predictor (cfg.predictor.kind; the CNN in the presets)."""
+    """The dense baseline on FipTR's encoder and predictor (cfg.predictor.kind; the suites set the CNN)."""
     encoder, predictor = build_encoder_and_predictor(cfg, data)
     return DenseBaseline(encoder=encoder, predictor=predictor, embed_dim=cfg.embed_dim, bev_stride=cfg.bev_stride,
                          dense=cfg.dense)  # fmt: skip

@@ -124,8 +124,6 @@ class SetCriterion(nn.Module):
         """Sigmoid focal over (B, Q, K) logits: one-hot targets for matched queries, all-zero for the rest."""
         batch, src, _ = _batch_indices(indices, logits.device)
         labels = self._gather(targets, "labels", indices).to(logits.device)  # (M,)
-        if labels.numel() and not 0 <= int(labels.min()) <= int(labels.max()) < self.num_classes:
-            raise ValueError(f"target labels must lie in [0, {self.num_classes}), got {labels.tolist()}")
         onehot = torch.zeros(logits.shape, dtype=torch.float32, device=logits.device)  # (B, Q, K)
         onehot[batch, src, labels] = 1.0
         loss = sigmoid_focal_loss(logits.float(), onehot, alpha=self.focal_alpha, gamma=self.focal_gamma)
@@ -179,6 +177,10 @@ class SetCriterion(nn.Module):
             count_mean: maps a local count tensor to its mean over ranks (fiptr.distributed.Context.count_mean);
                 None in one process.
         """
+        for t in targets:  # before matching, whose class cost would index past K first (a bare IndexError)
+            labels = t["labels"]
+            if labels.numel() and not 0 <= int(labels.min()) <= int(labels.max()) < self.num_classes:
+                raise ValueError(f"target labels must lie in [0, {self.num_classes}), got {labels.tolist()}")
         indices = self.matcher(outputs, targets)
         self.last_indices = indices
         local = torch.tensor(float(sum(len(src) for src, _ in indices)))

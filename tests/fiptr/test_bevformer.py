@@ -131,7 +131,10 @@ def test_bevformer_encoder_shapes_and_gradients():
     out = enc(camera_batch())
     assert out["bev"].shape == (2, TINY.embed_dim, 80, 80) and torch.isfinite(out["bev"]).all()
     out["bev"].square().mean().backward()
-    assert not [n for n, p in enc.named_parameters() if p.grad is None]
+    # bev_pos reaches F0 only through the sampling offsets and attention weights, zero-initialised as in
+    # Deformable DETR, so its first gradient is zero by design; every other parameter's must not be
+    dead = [n for n, p in enc.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
+    assert dead == ["bev_pos"], dead
 
 
 def test_a_tiny_fipTR_with_the_bevformer_encoder_lowers_its_loss(tmp_path):

@@ -117,7 +117,7 @@ def test_dense_model_outputs_and_gradients_everywhere(dataset, predictor):
     assert out["pred_flow"].shape == (2, 4, 2, 80, 80) and model.instances(out).shape == (2, 5, 80, 80)
     total, _ = compute_losses(model, criterion, batch, amp=False)
     total.backward()
-    assert not [n for n, p in model.named_parameters() if p.grad is None]
+    assert not [n for n, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
 
 
 def test_dense_model_overfits_one_batch(dataset):

@@ -269,8 +269,9 @@ def test_flow_target_needs_its_mask_and_labels_must_fit(batch):
     with pytest.raises(ValueError, match="flow_mask"):
         criterion()(outputs, targets, flow=flow)
     bad = [dict(t, labels=torch.full_like(t["labels"], K)) for t in targets]
-    with pytest.raises((ValueError, IndexError)):
-        SetCriterion(num_classes=K, matcher=FutureInstanceMatcher(mode="none"))(outputs, bad)
+    for mode in ("none", "multi"):  # with matching, its class cost would index past K before any loss
+        with pytest.raises(ValueError, match=rf"target labels must lie in \[0, {K}\)"):
+            SetCriterion(num_classes=K, matcher=FutureInstanceMatcher(mode=mode))(outputs, bad)
 
 
 def test_coarse_masks_upsampled_after_matching_give_the_losses_and_gradients_of_upsampling_all():

@@ -32,20 +32,22 @@ def run_cfg(steps=6, val_every=3, input_="oracle-bev"):
     )
 
 
-def test_training_writes_metrics_and_a_weights_only_checkpoint(data, tmp_path):
-    run = run_cfg(steps=4, val_every=2)
+def test_training_lowers_the_loss_and_writes_metrics_and_a_weights_only_checkpoint(data, tmp_path):
+    run = run_cfg(steps=30, val_every=15)
     train(run, data, tmp_path / "run", progress=False)
     records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     steps = [r for r in records if "grad_norm" in r]
-    assert [r["step"] for r in steps] == [1, 2, 3, 4]
+    assert [r["step"] for r in steps] == list(range(1, 31))
     assert all(r["loss"] > 0 and "loss_mask" in r for r in steps)
+    first, last = (sum(r["loss"] for r in part) / 5 for part in (steps[:5], steps[-5:]))
+    assert last < 0.8 * first, (first, last)  # 0.72 on the machine that set it
     vals = [r for r in records if r.get("split") == "val"]
-    assert [r["step"] for r in vals] == [2, 4] and all(0 <= r["vpq_far"] <= 1 for r in vals)
+    assert [r["step"] for r in vals] == [15, 30] and all(0 <= r["vpq_far"] <= 1 for r in vals)
     # the validation loss, beside the training loss: the same terms, weighted the same way
     assert all(r["loss"] > 0 and r.keys() >= steps[0].keys() - {"grad_norm", "lr", "samples_per_s", "elapsed_s"}
                for r in vals)  # fmt: skip
     ckpt = load_checkpoint(tmp_path / "run" / "checkpoint.pt")  # weights_only=True inside
-    assert ckpt.step == 4 and ckpt.run == run
+    assert ckpt.step == 30 and ckpt.run == run
     model = ckpt.model()
     assert not model.training and all(torch.equal(v, ckpt.weights[k]) for k, v in model.state_dict().items())
 

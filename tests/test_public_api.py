@@ -66,9 +66,10 @@ def test_the_docs_name_things():
 def test_the_public_api_imports_and_is_what_it_names(package, names):
     module = importlib.import_module(package)
     assert sorted(module.__all__) == sorted(names) == sorted(module._HOME)
-    for name in names:
+    for name in names:  # the thing itself, from the module it is said to live in, not a wrapper, copy or alias
         obj = getattr(module, name)
-        assert getattr(obj, "__name__", name) == name or name.isupper()  # the thing itself, not a wrapper
+        assert obj is getattr(importlib.import_module(module._HOME[name]), name), name
+        assert name.isupper() or obj.__name__ == name, name
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         module.nope  # noqa: B018
 

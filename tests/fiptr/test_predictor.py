@@ -136,4 +136,5 @@ def test_a_few_adam_steps_fit_a_target_future() -> None:
         loss.backward()
         optimiser.step()
         losses.append(loss.item())
-    assert losses[-1] < 0.5 * losses[0], losses
+    # against predicting zeros (what a LayerNorm output with its gain shrunk to 0 gives), not the first loss
+    assert losses[-1] < 0.5 * target.square().mean().item(), losses

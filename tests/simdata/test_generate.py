@@ -131,6 +131,16 @@ def test_labels_agree_with_the_simulator_state(generated):
     assert checked > 10
 
 
+def test_visible_pixels_is_the_most_any_one_camera_shows():
+    cams = np.zeros((6, 4, 5), dtype=np.int32)  # 0 = no vehicle
+    cams[0, :2, :2] = 7  # track 7: 4 pixels in camera 0 and 6 in camera 3, so 6
+    cams[3, 1:, 4] = 7
+    cams[3, 0, :3] = 7
+    cams[5, 3, :] = 2  # track 2: 5 pixels in camera 5 alone
+    assert visible_pixels(cams, np.array([7, 2, 9])).tolist() == [6, 5, 0]  # track 9 is hidden
+    assert visible_pixels(cams, np.array([], dtype=np.int64)).tolist() == []
+
+
 def test_visible_pixels_and_depth_agree_with_the_rendered_images(generated):
     root = generated / "a"
     rec = json.loads((root / "manifest.json").read_text())["episodes"][0]
@@ -139,7 +149,9 @@ def test_visible_pixels_and_depth_agree_with_the_rendered_images(generated):
     f = 4
     sl = frame_slice(shard, f)
     tracks = shard["box_track_id"][sl]
-    assert np.array_equal(shard["box_visible_px"][sl], visible_pixels(shard["camera_instance"][f], tracks))
+    # counted here pixel by pixel, not by the generator's visible_pixels: the most any one camera shows of each
+    by_hand = [max(int((shard["camera_instance"][f, cam] == k).sum()) for cam in range(6)) for k in tracks]
+    assert shard["box_visible_px"][sl].tolist() == by_hand and max(by_hand) > 0
     ego_boxes = transform_boxes(invert_pose(shard["ego_pose"][f]), shard["boxes"][sl])
     seen = 0
     for cam in range(6):

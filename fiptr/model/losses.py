@@ -177,10 +177,10 @@ class SetCriterion(nn.Module):
             count_mean: maps a local count tensor to its mean over ranks (fiptr.distributed.Context.count_mean);
                 None in one process.
         """
-        for t in targets:  # before matching, whose class cost would index past K first (a bare IndexError)
-            labels = t["labels"]
-            if labels.numel() and not 0 <= int(labels.min()) <= int(labels.max()) < self.num_classes:
-                raise ValueError(f"target labels must lie in [0, {self.num_classes}), got {labels.tolist()}")
+        # before matching, whose class cost would index past K first (a bare IndexError); one check, not one a target
+        labels = torch.cat([t["labels"] for t in targets]) if targets else torch.zeros(0)
+        if labels.numel() and not 0 <= int(labels.min()) <= int(labels.max()) < self.num_classes:
+            raise ValueError(f"target labels must lie in [0, {self.num_classes}), got {labels.tolist()}")
         indices = self.matcher(outputs, targets)
         self.last_indices = indices
         local = torch.tensor(float(sum(len(src) for src, _ in indices)))

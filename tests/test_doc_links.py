@@ -1,6 +1,7 @@
 """Every relative link in the README, docs/ and the suites' reports reaches a file that exists, and a `#anchor` a
 heading of that file, by GitHub's rule for heading anchors (the docs link each other by section)."""
 
+import functools
 import re
 from pathlib import Path
 
@@ -24,6 +25,12 @@ def heading_anchors(markdown: str) -> set[str]:
     return anchors
 
 
+@functools.cache
+def page_anchors(page: Path) -> set[str]:
+    """heading_anchors of a page, read once however many links point into it."""
+    return heading_anchors(page.read_text())
+
+
 def broken_links(page: Path) -> list[str]:
     """The relative links of `page` whose file or heading is not there."""
     broken = []
@@ -34,7 +41,7 @@ def broken_links(page: Path) -> list[str]:
         dest = (page.parent / path) if path else page
         if not dest.exists():
             broken.append(f"{target} (no such file)")
-        elif anchor and dest.suffix == ".md" and anchor not in heading_anchors(dest.read_text()):
+        elif anchor and dest.suffix == ".md" and anchor not in page_anchors(dest.resolve()):
             broken.append(f"{target} (no such heading)")
     return broken
 

@@ -10,6 +10,7 @@ import pytest
 from fiptr.cli import main
 from simdata import video
 from simdata.config import DATA_PRESETS
+from simdata.dataset import SimBEVDataset
 from tests.helpers import make_shard, straight_episode, write_dataset
 
 FRAMES = 9
@@ -78,10 +79,22 @@ def test_the_episode_video_has_a_frame_per_keyframe(dataset_dir, tmp_path, capsy
 
 
 def test_the_episode_pictures_move_with_the_car(dataset_dir):
+    # episode 0 (straight_episode): the ego drives at 10 m/s, car 7 at 14 m/s from x = 12 m in the lane to the left
+    # (y = 3.5 m), car 9 is parked at x = 30 m, y = -8 m; keyframes are 0.5 s apart, so in the present ego frame
+    # car 7 is at x = 12 + 2f and car 9 at x = 30 - 5f. Tiny's grid is 80 x 80 cells of 1.25 m centred on the ego,
+    # drawn on a 400-px panel with forward up: 4 px a metre, the ego at pixel (200, 200).
+    ds = SimBEVDataset(dataset_dir, "train", cameras=False)
+    assert (ds.grid.H, ds.grid.W, ds.grid.resolution_m) == (80, 80, 1.25)
     pictures = list(video.episode_pictures(dataset_dir, 0, progress=False))
     assert len(pictures) == FRAMES - 1
-    bev = [p[-400:, :400].astype(int) for p in pictures]  # the instance panel, bottom left
-    assert all(np.abs(bev[i + 1] - bev[i]).sum() > 0 for i in range(len(bev) - 1))
+    colours = video.track_colours(np.array([7, 9]))
+    for f, picture in enumerate(pictures):
+        panel = picture[-400:, :400]  # the instance panel, bottom left
+        for colour, (x, y) in zip(colours[1:], [(12 + 2 * f, 3.5), (30 - 5 * f, -8.0)]):
+            rows, cols = np.nonzero((panel == colour).all(-1))
+            assert len(rows) > 30, f"frame {f}: no vehicle drawn in {colour}"
+            # within 3 px (0.75 m, less than a cell): the box outline drawn over the mask shifts its centroid
+            assert rows.mean() == pytest.approx(200 - 4 * x, abs=3) and cols.mean() == pytest.approx(200 - 4 * y, abs=3)
 
 
 @pytest.mark.parametrize(

@@ -9,6 +9,7 @@ from typing import cast
 import cv2
 import numpy as np
 import pytest
+import skimage.data as skimage_data  # a dev dependency: missing, the tests fail rather than skip
 import torch
 import torch.nn.functional as F
 
@@ -20,8 +21,6 @@ from fiptr.models import build_model
 from fiptr.train import build_optimizer
 from simdata.config import DATA_PRESETS
 from tests.fiptr.test_encoder import TINY, TINY_GRID, TINY_HW, camera_batch
-
-skimage_data = pytest.importorskip("skimage.data")
 
 CAT_CLASSES = range(281, 286)  # ImageNet: tabby, tiger cat, Persian, Siamese, Egyptian cat
 COFFEE_CLASSES = (504, 967, 968)  # coffee mug, espresso, cup

@@ -298,7 +298,7 @@ def test_a_commit_waits_out_another_suites_git_lock(tmp_path):
         git(tmp_path, "add", "RESULTS.md", attempts=2)
 
 
-def test_git_commit_of_a_suite_in_results_rewrites_the_results_page_with_it(tmp_path, monkeypatch):
+def test_git_commit_of_a_suite_in_results_rewrites_the_claims_report_and_results_page(tmp_path, monkeypatch):
     import subprocess
 
     for who in ("AUTHOR", "COMMITTER"):
@@ -315,7 +315,9 @@ def test_git_commit_of_a_suite_in_results_rewrites_the_results_page_with_it(tmp_
     assert page.read_text() == ("intro\n<!-- results: small-main -->\n\n| entry | VPQ |\n|---|---|\n| fiptr | 1.0 |\n"
                                 "\n<!-- /results -->\nend\n")  # fmt: skip
     files = subprocess.run(["git", "-C", str(tmp_path), "ls-files"], capture_output=True, text=True).stdout.split()
-    assert files == ["docs/results.md", "results/small-main/RESULTS.md"]
+    assert files == ["docs/results.md", "results/small-claims/RESULTS.md", "results/small-main/RESULTS.md"]
+    claims = (tmp_path / "results" / "small-claims" / "RESULTS.md").read_text()
+    assert "| – | – | not run (fiptr-oracle-bev and dense-oracle-bev) |" in claims
     status = subprocess.run(["git", "-C", str(tmp_path), "status", "--porcelain"], capture_output=True, text=True)
     assert status.stdout == ""  # the page is committed with the report
 

@@ -1,0 +1,153 @@
+"""The paper's claims, each judged from the suites' committed records: per metric the difference of the means
+(the entry the paper says is better minus the other), the seed spread of each, and a verdict: held, did not hold
+(the other entry is ahead), or not separable from noise (Welch's two-sided t-test over seeds at 5 %); with one
+seed on either side no verdict is given.
+
+    python -m benchmarks.claims --preset small            # writes results/small-claims/RESULTS.md
+    python -m benchmarks.claims --preset small --check    # writes nothing; exit 1 if that file is stale
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from benchmarks.records import METRIC_TITLES, RunRecord, load_record, record_paths
+from benchmarks.reports import table_values
+from benchmarks.suites import BRANCHES, ENCODERS, MAIN, MATCHING, PREDICTOR, SHARED, Suite
+from simdata.storage import write_text_atomic
+
+VPQ = ("vpq_near", "vpq_far")
+ALPHA = 0.05
+
+
+@dataclass(frozen=True)
+class Claim:
+    """`better` beats `worse` on `metrics` (keys of METRIC_TITLES), both entries of `suite`."""
+
+    text: str
+    suite: Suite
+    better: str
+    worse: str
+    metrics: tuple[str, ...] = VPQ
+
+
+CLAIMS = (
+    Claim("End-to-end FipTR beats the dense pipeline (Table 1), oracle-bev", MAIN, "fiptr-oracle-bev",
+          "dense-oracle-bev"),
+    Claim("End-to-end FipTR beats the dense pipeline (Table 1), cameras", MAIN, "fiptr-cameras", "dense-cameras"),
+    Claim("FADA beats vanilla deformable attention (Table 2)", PREDICTOR, "fada", "deformable-attention"),
+    Claim("FADA beats the RNN predictor (Table 2)", PREDICTOR, "fada", "rnn"),
+    Claim("FADA beats the CNN predictor (Table 2)", PREDICTOR, "fada", "cnn"),
+    Claim("FADA beats vanilla deformable attention with LSS (Table 3)", ENCODERS, "bevdet4d-fada", "bevdet4d-da"),
+    Claim("FADA beats vanilla deformable attention with BEVFormer (Table 3)", ENCODERS, "bevformer-fada",
+          "bevformer-da"),
+    Claim("Per-frame mask heads beat shared ones (Table 4)", SHARED, "none-shared", "shared-mask-heads"),
+    Claim("Per-frame flow CNNs beat a shared one (Table 4)", SHARED, "none-shared", "shared-flow-cnn"),
+    Claim("Multi-frame mask matching beats single-frame (Table 5)", MATCHING, "multi-frame-mask",
+          "single-frame-mask"),
+    Claim("Multi-frame mask matching beats box-only (Table 5)", MATCHING, "multi-frame-mask", "box-only"),
+    Claim("The masks need the box branch (Table 6)", BRANCHES, "box-and-mask-branch", "without-box-branch",
+          ("iou_near", "vpq_far")),
+)  # fmt: skip
+
+
+def verdict(better: list[float], worse: list[float]) -> str:
+    """'held', 'did not hold', 'not separable from noise', or 'one seed' where a side has fewer than two values."""
+    from scipy.stats import ttest_ind
+
+    if len(better) < 2 or len(worse) < 2:
+        return "one seed"
+    diff = statistics.fmean(better) - statistics.fmean(worse)
+    if statistics.variance(better) == statistics.variance(worse) == 0.0:
+        p = 0.0 if diff != 0 else 1.0  # no spread at all: any difference is exact
+    else:
+        p = float(ttest_ind(better, worse, equal_var=False).pvalue)
+    if p >= ALPHA:
+        return "not separable from noise"
+    return "held" if diff > 0 else "did not hold"
+
+
+def entry_records(results: Path, preset: str, suite: Suite, entry: str) -> list[RunRecord]:
+    match = [e for e in suite.entries if e.name == entry]
+    if not match:
+        raise ValueError(f"suite {suite.name} has no entry {entry!r}")
+    return [load_record(p) for p in record_paths(results / f"{preset}-{suite.name}", match[0])]
+
+
+def _spread(values: list[float]) -> str:
+    return f"{statistics.stdev(values):.1f}" if len(values) > 1 else "–"
+
+
+def _budget(records: list[RunRecord]) -> str:
+    """Training steps and model revision (a record without one predates revision 2), e.g. '1,000 (rev. 1)'."""
+    found = sorted({(r["config"]["train"]["steps"], r.get("model_revision", 1)) for r in records if "config" in r})
+    return " / ".join(f"{steps:,} (rev. {rev})" for steps, rev in found) or "?"
+
+
+def claim_row(claim: Claim, results: Path, preset: str) -> str:
+    """The claim's table row: per metric 'difference (spread better / worse): verdict'."""
+    a, b = (entry_records(results, preset, claim.suite, e) for e in (claim.better, claim.worse))
+    if not a or not b:
+        missing = " and ".join(e for e, r in ((claim.better, a), (claim.worse, b)) if not r)
+        return f"| {claim.text} | `{claim.better}` vs `{claim.worse}` | – | – | not run ({missing}) |"
+    cells = []
+    for key in claim.metrics:
+        va, vb = ([table_values(r)[key] for r in rs] for rs in (a, b))
+        diff = statistics.fmean(va) - statistics.fmean(vb)
+        cells.append(f"{METRIC_TITLES[key]} {diff:+.1f} (± {_spread(va)} / {_spread(vb)}): {verdict(va, vb)}")
+    digests = {r.get("data_digest") for r in a + b}
+    budget = _budget(a) if _budget(a) == _budget(b) else f"{_budget(a)} vs {_budget(b)}"
+    note = "; datasets differ" if len(digests) > 1 else ""
+    return (f"| {claim.text} | `{claim.better}` vs `{claim.worse}` | {len(a)} / {len(b)} | {budget}{note} | "
+            f"{'<br>'.join(cells)} |")  # fmt: skip
+
+
+def claims_report(results: Path, preset: str) -> str:
+    head = [f"# The paper's claims on `{preset}`", "",
+            "From the suites' records (`python -m benchmarks.claims`): per metric, the first entry's mean minus the "
+            "second's in points, the seed spread (sample std) of each in brackets, and the verdict of Welch's "
+            f"two-sided t-test over seeds at {ALPHA:.0%} (held: the first is ahead; did not hold: the second is).",
+            "", "| claim | entries | seeds | training steps (model revision) | difference (spread): verdict |",
+            "|---|---|---|---|---|"]  # fmt: skip
+    return "\n".join(head + [claim_row(c, results, preset) for c in CLAIMS]) + "\n"
+
+
+def claims_path(results: Path, preset: str) -> Path:
+    return results / f"{preset}-claims" / "RESULTS.md"
+
+
+def write_claims(results: Path, preset: str, *, check: bool = False) -> bool:
+    """Rewrite the claims report where it is stale; with `check`, write nothing. True if it was (or is) stale."""
+    path, text = claims_path(results, preset), claims_report(results, preset)
+    stale = not path.is_file() or path.read_text() != text
+    if stale and not check:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(path, text)
+    return stale
+
+
+def main(argv: list[str] | None = None) -> int:
+    from benchmarks.results_doc import RESULTS
+    from simdata.config import DATA_PRESETS
+
+    p = argparse.ArgumentParser(prog="python -m benchmarks.claims", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p.add_argument("--preset", choices=sorted(DATA_PRESETS), default="small")
+    p.add_argument("--results", type=Path, default=RESULTS, help="the folder of the suite folders")
+    p.add_argument("--check", action="store_true")
+    args = p.parse_args(argv)
+    stale = write_claims(args.results, args.preset, check=args.check)
+    if args.check and stale:
+        print(f"{claims_path(args.results, args.preset)} is stale: run python -m benchmarks.claims --preset "
+              f"{args.preset}", file=sys.stderr)  # fmt: skip
+        return 1
+    print(claims_path(args.results, args.preset).read_text() if not args.check else "up to date")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,79 @@
+"""The claims report: verdicts of Welch's t-test on hand-worked cases, rows built from a suite's records, and the
+committed report up to date with the committed records."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from benchmarks.claims import CLAIMS, claims_path, claims_report, main, verdict, write_claims
+from benchmarks.results_doc import RESULTS
+
+
+def test_verdicts_of_hand_worked_cases():
+    # means 11 and 6, variances 1 and 1: t = 5 / sqrt(1/3 + 1/3) = 6.12 on 4 degrees of freedom, p = 0.0036
+    assert verdict([10, 11, 12], [5, 6, 7]) == "held"
+    assert verdict([5, 6, 7], [10, 11, 12]) == "did not hold"
+    # means 12 and 11, variances 4 and 4: t = 1 / sqrt(4/3 + 4/3) = 0.61, p = 0.57
+    assert verdict([10, 12, 14], [9, 11, 13]) == "not separable from noise"
+    assert verdict([20.0], [1.0, 2.0]) == "one seed"
+    assert verdict([2.0, 2.0], [1.0, 1.0]) == "held"  # no spread: the difference is exact
+    assert verdict([1.0, 1.0], [1.0, 1.0]) == "not separable from noise"
+
+
+def test_the_t_test_is_welchs_not_the_pooled_one():
+    # a: mean 10, variance 0.01 (n 2); b: mean 0, variance 50 (n 8). Welch: se = sqrt(0.005 + 6.25) = 2.50,
+    # t = 4.0 on ~7.0 degrees of freedom, p = 0.005; pooled: s^2 = (0.01 + 7 * 50) / 8 = 43.75,
+    # se = sqrt(43.75 * (1/2 + 1/8)) = 5.23, t = 1.91 on 8 degrees of freedom, p = 0.09
+    a = [9.929289321881345, 10.070710678118655]
+    b = [-10.0, 10.0, 0.0, 0.0, 5.0, -5.0, 5.0, -5.0]
+    b = [v * (50 / (sum(x * x for x in b) / 7)) ** 0.5 for v in b]  # variance exactly 50
+    assert verdict(a, b) == "held"
+
+
+def write_record(results: Path, suite: str, entry: str, seed: int, vpq_near: float, *, steps: int = 1000,
+                 digest: str = "d1") -> None:  # fmt: skip
+    folder = results / f"small-{suite}" / "runs" / entry / f"seed{seed}"
+    folder.mkdir(parents=True)
+    metrics = {"iou_near": 0.5, "iou_far": 0.4, "vpq_near": vpq_near, "vpq_far": 0.3}
+    record = {"entry": entry, "seed": seed, "metrics": metrics, "config": {"train": {"steps": steps}},
+              "model_revision": 2, "data_digest": digest}  # fmt: skip
+    (folder / "record.json").write_text(json.dumps(record))
+
+
+def test_a_claims_row_gives_the_difference_the_spreads_and_the_verdict_per_metric(tmp_path):
+    for seed, (fada, da) in enumerate([(0.30, 0.20), (0.31, 0.21), (0.32, 0.22)]):
+        write_record(tmp_path, "predictor", "fada", seed, fada)
+        write_record(tmp_path, "predictor", "deformable-attention", seed, da)
+    write_record(tmp_path, "predictor", "cnn", 0, 0.40, steps=2000, digest="d2")
+    rows = {line.split(" | ")[0][2:]: line for line in claims_report(tmp_path, "small").splitlines()[6:]}
+    assert len(rows) == len(CLAIMS)
+    da = rows["FADA beats vanilla deformable attention (Table 2)"]
+    assert "| 3 / 3 | 1,000 (rev. 2) |" in da
+    assert "VPQ near +10.0 (± 1.0 / 1.0): held" in da and "VPQ far +0.0 (± 0.0 / 0.0): not separable" in da
+    cnn = rows["FADA beats the CNN predictor (Table 2)"]
+    assert "| 3 / 1 | 1,000 (rev. 2) vs 2,000 (rev. 2); datasets differ |" in cnn
+    assert "VPQ near -9.0 (± 1.0 / –): one seed" in cnn
+    assert rows["FADA beats the RNN predictor (Table 2)"].endswith("| not run (rnn) |")
+    assert "not run (fiptr-oracle-bev and dense-oracle-bev)" in rows[CLAIMS[0].text]
+
+
+def test_write_claims_rewrites_a_stale_report_and_check_writes_nothing(tmp_path, capsys):
+    write_record(tmp_path, "shared", "none-shared", 0, 0.3)
+    assert main(["--check", "--results", str(tmp_path)]) == 1
+    assert "is stale" in capsys.readouterr().err and not claims_path(tmp_path, "small").exists()
+    assert write_claims(tmp_path, "small") is True
+    assert claims_path(tmp_path, "small").read_text() == claims_report(tmp_path, "small")
+    assert main(["--check", "--results", str(tmp_path)]) == 0
+
+
+def test_the_committed_claims_report_is_up_to_date_with_the_committed_records():
+    assert not write_claims(RESULTS, "small", check=True), "run python -m benchmarks.claims --preset small"
+
+
+def test_an_unknown_entry_in_a_claim_is_an_error_naming_it(tmp_path):
+    from benchmarks.claims import Claim, claim_row
+    from benchmarks.suites import MAIN
+
+    with pytest.raises(ValueError, match="suite main has no entry 'fada'"):
+        claim_row(Claim("x", MAIN, "fada", "static"), tmp_path, "small")

@@ -42,9 +42,9 @@ def write_record(results: Path, suite: str, entry: str, seed: int, vpq_near: flo
 
 
 def test_a_claims_row_gives_the_difference_the_spreads_and_the_verdict_per_metric(tmp_path):
-    for seed, (fada, da) in enumerate([(0.30, 0.20), (0.31, 0.21), (0.32, 0.22)]):
+    for seed, (fada, vanilla) in enumerate([(0.30, 0.20), (0.31, 0.21), (0.32, 0.22)]):
         write_record(tmp_path, "predictor", "fada", seed, fada)
-        write_record(tmp_path, "predictor", "deformable-attention", seed, da)
+        write_record(tmp_path, "predictor", "deformable-attention", seed, vanilla)
     write_record(tmp_path, "predictor", "cnn", 0, 0.40, steps=2000, digest="d2")
     rows = {line.split(" | ")[0][2:]: line for line in claims_report(tmp_path, "small").splitlines()[6:]}
     assert len(rows) == len(CLAIMS)

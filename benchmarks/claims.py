@@ -94,13 +94,15 @@ def claim_row(claim: Claim, results: Path, preset: str) -> str:
     if not a or not b:
         missing = " and ".join(e for e, r in ((claim.better, a), (claim.worse, b)) if not r)
         return f"| {claim.text} | `{claim.better}` vs `{claim.worse}` | – | – | not run ({missing}) |"
+    values_a, values_b = [table_values(r) for r in a], [table_values(r) for r in b]
     cells = []
     for key in claim.metrics:
-        va, vb = ([table_values(r)[key] for r in rs] for rs in (a, b))
+        va, vb = [v[key] for v in values_a], [v[key] for v in values_b]
         diff = statistics.fmean(va) - statistics.fmean(vb)
         cells.append(f"{METRIC_TITLES[key]} {diff:+.1f} (± {_spread(va)} / {_spread(vb)}): {verdict(va, vb)}")
     digests = {r.get("data_digest") for r in a + b}
-    budget = _budget(a) if _budget(a) == _budget(b) else f"{_budget(a)} vs {_budget(b)}"
+    budget_a, budget_b = _budget(a), _budget(b)
+    budget = budget_a if budget_a == budget_b else f"{budget_a} vs {budget_b}"
     note = "; datasets differ" if len(digests) > 1 else ""
     return (f"| {claim.text} | `{claim.better}` vs `{claim.worse}` | {len(a)} / {len(b)} | {budget}{note} | "
             f"{'<br>'.join(cells)} |")  # fmt: skip

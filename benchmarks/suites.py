@@ -74,9 +74,12 @@ DENSE = ("model.kind=dense", "model.predictor.kind=cnn")
 BEVERSE_T = _paper(57.7, 35.9, 48.8, 29.7)
 BEVFORMER = ("model.encoder.kind=bevformer",)
 VANILLA_DA = ("model.predictor.use_flow=false",)
-# The camera track trains 2,000 steps of `small` (half the oracle-bev plateau budget): from scratch it only starts
-# to localise vehicles after ~750 steps, and a camera step costs ~1.4x an oracle-bev one (3.7 vs 5.1 samples/s).
-CAMERA_STEPS = 0.5
+# The camera track trains as long as oracle-bev, `small`'s 4,000 steps (issue 20): at 2,000 its validation VPQ was
+# still rising (docs/experiments.md), and a camera step costs ~1.4x an oracle-bev one.
+CAMERA_STEPS = 1.0
+# Two-stage query selection (fiptr.model.query_selection) is not the paper's: the main table trains FipTR with
+# it beside the paper's learned queries, which every other entry keeps.
+QUERY_SELECTION = ("model.decoder.query_selection=true",)
 MAIN = Suite(
     "main",
     "Main result (paper Table 1)",
@@ -85,8 +88,10 @@ MAIN = Suite(
         Entry("constant-velocity", reference="constant-velocity"),
         Entry("fiptr-oracle-bev", track="oracle-bev"),
         Entry("dense-oracle-bev", track="oracle-bev", overrides=DENSE),
+        Entry("fiptr-oracle-bev-query-selection", track="oracle-bev", overrides=QUERY_SELECTION),
         Entry("fiptr-cameras", track="cameras", steps_scale=CAMERA_STEPS, paper=FIPTR_T),
         Entry("dense-cameras", track="cameras", overrides=DENSE, steps_scale=CAMERA_STEPS, paper=BEVERSE_T),
+        Entry("fiptr-cameras-query-selection", track="cameras", overrides=QUERY_SELECTION, steps_scale=CAMERA_STEPS),
         # the paper's lower block: FipTR-R50 with the BEVFormer encoder
         Entry(
             "fiptr-bevformer",
@@ -107,6 +112,7 @@ PREDICTOR = Suite(
         Entry("deformable-attention", overrides=VANILLA_DA, paper=_paper(57.8, 36.4, 52.5, 33.3)),
         Entry("fada", overrides=("model.predictor.use_flow=true",), paper=FIPTR_T),
     ),
+    seeds=3,
 )
 ENCODERS = Suite(
     "encoders",
@@ -135,6 +141,7 @@ ENCODERS = Suite(
             paper=_paper(62.9, 40.7, 57.2, 37.8),
         ),
     ),
+    seeds=2,
 )
 SHARED = Suite(
     "shared",
@@ -150,6 +157,7 @@ SHARED = Suite(
         ),
         Entry("none-shared", paper=FIPTR_T),
     ),
+    seeds=3,
 )
 MATCHING = Suite(
     "matching",
@@ -159,6 +167,7 @@ MATCHING = Suite(
         Entry("single-frame-mask", overrides=("model.matcher.mode=single",), paper=_paper(58.2, 36.3, 51.1, 31.7)),
         Entry("multi-frame-mask", overrides=("model.matcher.mode=multi",), paper=FIPTR_T),
     ),
+    seeds=3,
 )
 BRANCHES = Suite(
     "branches",
@@ -176,6 +185,7 @@ BRANCHES = Suite(
         ),  # fmt: skip
         Entry("box-and-mask-branch", paper={"iou_near": 59.0, "vpq_far": 33.6, "map": 24.4, "mave": 0.51}),
     ),
+    seeds=3,
     detection=True,
 )
 ABLATIONS = (PREDICTOR, ENCODERS, SHARED, MATCHING, BRANCHES)

@@ -1,7 +1,9 @@
 """The paper's claims, each judged from the suites' committed records: per metric the difference of the means
 (the entry the paper says is better minus the other), the seed spread of each, and a verdict: held, did not hold
 (the other entry is ahead), or not separable from noise (Welch's two-sided t-test over seeds at 5 %); with one
-seed on either side no verdict is given.
+seed on either side no verdict is given. A reference predictor (static, constant velocity) has no seeds: its one
+score is exact, and the other side is tested against it (a one-sample t-test). Beside the paper's claims, the
+questions this benchmark asks beyond it (BEYOND).
 
     python -m benchmarks.claims --preset small            # writes results/small-claims/RESULTS.md
     python -m benchmarks.claims --preset small --check    # writes nothing; exit 1 if that file is stale
@@ -17,7 +19,7 @@ from pathlib import Path
 
 from benchmarks.records import METRIC_TITLES, RunRecord, load_record, record_paths
 from benchmarks.reports import table_values
-from benchmarks.suites import BRANCHES, ENCODERS, MAIN, MATCHING, PREDICTOR, SHARED, Suite
+from benchmarks.suites import BRANCHES, ENCODERS, MAIN, MATCHING, PREDICTOR, SHARED, Entry, Suite
 from simdata.storage import write_text_atomic
 
 VPQ = ("vpq_near", "vpq_far")
@@ -53,17 +55,37 @@ CLAIMS = (
     Claim("The masks need the box branch (Table 6)", BRANCHES, "box-and-mask-branch", "without-box-branch",
           ("iou_near", "vpq_far")),
 )  # fmt: skip
+# Not the paper's: two-stage query selection (fiptr.model.query_selection), and whether a learned predictor given
+# perfect perception of the past reaches constant-velocity extrapolation (the simulator's cars mostly keep theirs).
+BEYOND = (
+    Claim("Two-stage query selection beats learned queries, oracle-bev", MAIN, "fiptr-oracle-bev-query-selection",
+          "fiptr-oracle-bev"),
+    Claim("Two-stage query selection beats learned queries, cameras", MAIN, "fiptr-cameras-query-selection",
+          "fiptr-cameras"),
+    Claim("FipTR with perfect perception beats constant velocity", MAIN, "fiptr-oracle-bev", "constant-velocity"),
+    Claim("FipTR with query selection and perfect perception beats constant velocity", MAIN,
+          "fiptr-oracle-bev-query-selection", "constant-velocity"),
+    Claim("The dense baseline with perfect perception beats constant velocity", MAIN, "dense-oracle-bev",
+          "constant-velocity"),
+)  # fmt: skip
 
 
-def verdict(better: list[float], worse: list[float]) -> str:
-    """'held', 'did not hold', 'not separable from noise', or 'one seed' where a side has fewer than two values."""
-    from scipy.stats import ttest_ind
+def verdict(better: list[float], worse: list[float], exact: tuple[bool, bool] = (False, False)) -> str:
+    """'held', 'did not hold', 'not separable from noise', or 'one seed' where a side has fewer than two values.
+    exact: whether each side is a single score without noise (a reference predictor's); the other is tested
+    against it."""
+    from scipy.stats import ttest_1samp, ttest_ind
 
-    if len(better) < 2 or len(worse) < 2:
+    sides = (better, worse)
+    if any(len(v) < 2 and not e for v, e in zip(sides, exact)):
         return "one seed"
     diff = statistics.fmean(better) - statistics.fmean(worse)
-    if statistics.variance(better) == statistics.variance(worse) == 0.0:
+    spread = [0.0 if e else statistics.variance(v) for v, e in zip(sides, exact)]
+    if spread[0] == spread[1] == 0.0:
         p = 0.0 if diff != 0 else 1.0  # no spread at all: any difference is exact
+    elif any(exact):
+        sample, fixed = (worse, better) if exact[0] else (better, worse)
+        p = float(ttest_1samp(sample, statistics.fmean(fixed)).pvalue)
     else:
         p = float(ttest_ind(better, worse, equal_var=False).pvalue)
     if p >= ALPHA:
@@ -71,11 +93,15 @@ def verdict(better: list[float], worse: list[float]) -> str:
     return "held" if diff > 0 else "did not hold"
 
 
-def entry_records(results: Path, preset: str, suite: Suite, entry: str) -> list[RunRecord]:
-    match = [e for e in suite.entries if e.name == entry]
+def suite_entry(suite: Suite, name: str) -> Entry:
+    match = [e for e in suite.entries if e.name == name]
     if not match:
-        raise ValueError(f"suite {suite.name} has no entry {entry!r}")
-    return [load_record(p) for p in record_paths(results / f"{preset}-{suite.name}", match[0])]
+        raise ValueError(f"suite {suite.name} has no entry {name!r}")
+    return match[0]
+
+
+def entry_records(results: Path, preset: str, suite: Suite, entry: str) -> list[RunRecord]:
+    return [load_record(p) for p in record_paths(results / f"{preset}-{suite.name}", suite_entry(suite, entry))]
 
 
 def _spread(values: list[float]) -> str:
@@ -83,7 +109,10 @@ def _spread(values: list[float]) -> str:
 
 
 def _budget(records: list[RunRecord]) -> str:
-    """Training steps and model revision (a record without one predates revision 2), e.g. '1,000 (rev. 1)'."""
+    """Training steps and model revision (a record without one predates revision 2), e.g. '1,000 (rev. 1)'; '–'
+    for a reference predictor."""
+    if records[0].get("reference"):
+        return "–"
     found = sorted({(r["config"]["train"]["steps"], r.get("model_revision", 1)) for r in records if "config" in r})
     return " / ".join(f"{steps:,} (rev. {rev})" for steps, rev in found) or "?"
 
@@ -95,14 +124,16 @@ def claim_row(claim: Claim, results: Path, preset: str) -> str:
         missing = " and ".join(e for e, r in ((claim.better, a), (claim.worse, b)) if not r)
         return f"| {claim.text} | `{claim.better}` vs `{claim.worse}` | – | – | not run ({missing}) |"
     values_a, values_b = [table_values(r) for r in a], [table_values(r) for r in b]
+    exact = (not suite_entry(claim.suite, claim.better).trained, not suite_entry(claim.suite, claim.worse).trained)
     cells = []
     for key in claim.metrics:
         va, vb = [v[key] for v in values_a], [v[key] for v in values_b]
         diff = statistics.fmean(va) - statistics.fmean(vb)
-        cells.append(f"{METRIC_TITLES[key]} {diff:+.1f} (± {_spread(va)} / {_spread(vb)}): {verdict(va, vb)}")
+        cells.append(f"{METRIC_TITLES[key]} {diff:+.1f} (± {_spread(va)} / {_spread(vb)}): {verdict(va, vb, exact)}")
     digests = {r.get("data_digest") for r in a + b}
     budget_a, budget_b = _budget(a), _budget(b)
-    budget = budget_a if budget_a == budget_b else f"{budget_a} vs {budget_b}"
+    # a reference predictor has no budget ("–"): the row gives the trained side's
+    budget = budget_a if budget_b in (budget_a, "–") else budget_b if budget_a == "–" else f"{budget_a} vs {budget_b}"
     note = "; datasets differ" if len(digests) > 1 else ""
     return (f"| {claim.text} | `{claim.better}` vs `{claim.worse}` | {len(a)} / {len(b)} | {budget}{note} | "
             f"{'<br>'.join(cells)} |")  # fmt: skip
@@ -115,7 +146,11 @@ def claims_report(results: Path, preset: str) -> str:
             f"two-sided t-test over seeds at {ALPHA:.0%} (held: the first is ahead; did not hold: the second is).",
             "", "| claim | entries | seeds | training steps (model revision) | difference (spread): verdict |",
             "|---|---|---|---|---|"]  # fmt: skip
-    return "\n".join(head + [claim_row(c, results, preset) for c in CLAIMS]) + "\n"
+    beyond = ["", "## Beyond the paper", "",
+              "A reference predictor's score is exact (no seeds): the other side's seeds are tested against it.", "",
+              *head[-2:]]  # fmt: skip
+    rows = [claim_row(c, results, preset) for c in CLAIMS]
+    return "\n".join(head + rows + beyond + [claim_row(c, results, preset) for c in BEYOND]) + "\n"
 
 
 def claims_path(results: Path, preset: str) -> Path:

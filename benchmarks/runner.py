@@ -90,7 +90,7 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
                 record = train_and_score(entry, seed, run=run, data=data, digest=digest, folder=folder,
                                          device=device)  # fmt: skip
         else:
-            record = score_reference(entry, data)
+            record = score_reference(entry, data, digest)
         write_json_atomic(folder / RECORD, {"suite": suite.name, "preset": preset, "machine": machine(), **record})
         write_reports(out, suite, finished_records(out, suite))
         if on_record is not None:
@@ -195,7 +195,7 @@ def score_checkpoint(checkpoint: Path, data: Path, device: str) -> dict[str, Any
     return {k: v for k, v in result.items() if k not in ("predictor", "data", "split")}
 
 
-def score_reference(entry: Entry, data: Path) -> RunRecord:
+def score_reference(entry: Entry, data: Path, digest: str) -> RunRecord:
     from fiptr.baselines.reference import build_reference_predictor
     from fiptr.evaluate import evaluate
     from simdata.dataset import SimBEVDataset
@@ -206,4 +206,4 @@ def score_reference(entry: Entry, data: Path) -> RunRecord:
     metrics = evaluate(ds, predict, ds.grid, progress=False)
     return {"entry": entry.name, "reference": entry.reference, "track": "true present", "seed": None,
             "overrides": [], "command": f"fiptr eval --predictor {entry.reference}", "metrics": metrics,
-            "paper": entry.paper}  # fmt: skip
+            "paper": entry.paper, "data_digest": digest}  # fmt: skip

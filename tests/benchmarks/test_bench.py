@@ -34,13 +34,13 @@ def test_tiny_suite_runs_every_suites_entries_with_finite_numbers(data, tmp_path
     names = {e.name for e in suite.entries}
     assert {"static", "constant-velocity", "fiptr-cameras", "fiptr-oracle-bev"} <= names
     ablations = ("predictor", "encoders", "shared", "matching", "branches", "pretrained")
-    assert {"dense-oracle-bev", "dense-cameras", "fiptr-bevformer"} <= names
+    assert {"dense-oracle-bev", "dense-cameras", "fiptr-bevformer", "fiptr-cameras-query-selection"} <= names
     # every ablation entry runs, under its own name or as an identical run before it (a main-suite run; at `tiny`,
     # whose auxiliary loss is off, the no-aux entries are their siblings)
     same_as_before = ("fada", "multi-frame-mask", "bevdet4d-fada", "bevformer-fada", "none-shared",
                       "box-and-mask-branch", "scratch", "bevformer-scratch", "scratch-no-aux",
                       "lite0-no-aux")  # fmt: skip
-    assert len(names) == 20 and all(any(n.endswith(e.name) for n in names) or e.name in same_as_before
+    assert len(names) == 22 and all(any(n.endswith(e.name) for n in names) or e.name in same_as_before
                                     for s in ablations for e in SUITES[s].entries)  # fmt: skip
     out = tmp_path / "tiny"
     records = run_suite(suite, preset="tiny", out=out, data=data, steps=2, progress=False)
@@ -207,11 +207,16 @@ def test_bench_flags_are_checked(tmp_path, capsys):
 def test_an_entrys_run_config_scales_the_presets_steps_for_the_camera_track():
     from fiptr.config import RUN_PRESETS
 
-    cams, oracle, dense = (next(e for e in SUITES["main"].entries if e.name == n)
-                           for n in ("fiptr-cameras", "fiptr-oracle-bev", "dense-oracle-bev"))  # fmt: skip
-    run = cams.run_config("small", 2)
-    assert run.train.steps == RUN_PRESETS["small"].train.steps // 2 and run.train.seed == 2
+    cams, oracle, dense, selection = (next(e for e in SUITES["main"].entries if e.name == n)
+                                      for n in ("fiptr-cameras", "fiptr-oracle-bev", "dense-oracle-bev",
+                                                "fiptr-oracle-bev-query-selection"))  # fmt: skip
+    hour = next(e for e in SUITES["pretrained"].entries if e.name == "scratch")
+    run = hour.run_config("small", 2)
+    assert run.train.steps == round(RUN_PRESETS["small"].train.steps * 0.375) == 1500 and run.train.seed == 2
     assert run.model.encoder.input == "cameras" and run.model.kind == "fiptr"
+    assert cams.run_config("small", 0).train.steps == RUN_PRESETS["small"].train.steps  # as long as oracle-bev
+    assert not cams.run_config("small", 0).model.decoder.query_selection
+    assert selection.run_config("small", 0).model.decoder.query_selection
     assert oracle.run_config("small", 0).train.steps == RUN_PRESETS["small"].train.steps
     assert oracle.run_config("small", 0).model.encoder.input == "oracle-bev"
     assert cams.run_config("small", 0, steps=3).train.steps == 3  # a suite's or the command's steps win

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks.claims import CLAIMS, claims_path, claims_report, main, verdict, write_claims
+from benchmarks.claims import BEYOND, CLAIMS, claims_path, claims_report, main, verdict, write_claims
 from benchmarks.results_doc import RESULTS
 
 
@@ -19,6 +19,17 @@ def test_verdicts_of_hand_worked_cases():
     assert verdict([20.0], [1.0, 2.0]) == "one seed"
     assert verdict([2.0, 2.0], [1.0, 1.0]) == "held"  # no spread: the difference is exact
     assert verdict([1.0, 1.0], [1.0, 1.0]) == "not separable from noise"
+
+
+def test_a_reference_predictors_exact_score_is_tested_by_a_one_sample_t_test():
+    # mean 11, std 1 over 3 seeds: against 8, t = 3 / (1 / sqrt(3)) = 5.20 on 2 degrees of freedom, p = 0.035;
+    # against 10, t = 1.73, p = 0.23. Welch's test would need two values on the reference's side.
+    assert verdict([10, 11, 12], [8.0], exact=(False, True)) == "held"
+    assert verdict([8.0], [10, 11, 12], exact=(True, False)) == "did not hold"
+    assert verdict([10, 11, 12], [10.0], exact=(False, True)) == "not separable from noise"
+    assert verdict([11.0], [8.0], exact=(False, True)) == "one seed"  # the trained side has one seed
+    assert verdict([11.0], [8.0], exact=(True, True)) == "held"  # two references: an exact difference
+    assert verdict([9.0, 9.0], [8.0], exact=(False, True)) == "held"  # no spread on either side
 
 
 def test_the_t_test_is_welchs_not_the_pooled_one():
@@ -46,8 +57,10 @@ def test_a_claims_row_gives_the_difference_the_spreads_and_the_verdict_per_metri
         write_record(tmp_path, "predictor", "fada", seed, fada)
         write_record(tmp_path, "predictor", "deformable-attention", seed, vanilla)
     write_record(tmp_path, "predictor", "cnn", 0, 0.40, steps=2000, digest="d2")
-    rows = {line.split(" | ")[0][2:]: line for line in claims_report(tmp_path, "small").splitlines()[6:]}
+    paper, beyond = claims_report(tmp_path, "small").split("## Beyond the paper")
+    rows = {line.split(" | ")[0][2:]: line for line in paper.splitlines()[6:] if line}
     assert len(rows) == len(CLAIMS)
+    assert sum(line.startswith("| ") for line in beyond.splitlines()[6:]) == len(BEYOND)
     da = rows["FADA beats vanilla deformable attention (Table 2)"]
     assert "| 3 / 3 | 1,000 (rev. 2) |" in da
     assert "VPQ near +10.0 (± 1.0 / 1.0): held" in da and "VPQ far +0.0 (± 0.0 / 0.0): not separable" in da
@@ -56,6 +69,22 @@ def test_a_claims_row_gives_the_difference_the_spreads_and_the_verdict_per_metri
     assert "VPQ near -9.0 (± 1.0 / –): one seed" in cnn
     assert rows["FADA beats the RNN predictor (Table 2)"].endswith("| not run (rnn) |")
     assert "not run (fiptr-oracle-bev and dense-oracle-bev)" in rows[CLAIMS[0].text]
+
+
+def test_a_row_against_a_reference_predictor_gives_the_trained_sides_budget(tmp_path):
+    for seed, vpq in enumerate([0.60, 0.62, 0.64]):
+        write_record(tmp_path, "main", "fiptr-oracle-bev", seed, vpq, steps=4000)
+    folder = tmp_path / "small-main" / "runs" / "constant-velocity"
+    folder.mkdir(parents=True)
+    metrics = {"iou_near": 0.9, "iou_far": 0.8, "vpq_near": 0.89, "vpq_far": 0.2}
+    record = {"entry": "constant-velocity", "reference": "constant-velocity", "seed": None, "metrics": metrics,
+              "data_digest": "d1"}  # fmt: skip
+    (folder / "record.json").write_text(json.dumps(record))
+    row = next(line for line in claims_report(tmp_path, "small").splitlines()
+               if line.startswith("| FipTR with perfect perception beats constant velocity"))  # fmt: skip
+    # VPQ near: 62 ± 2 against an exact 89, t = -27 / (2 / sqrt(3)) = -23.4, p = 0.002
+    assert "| 3 / 1 | 4,000 (rev. 2) | VPQ near -27.0 (± 2.0 / –): did not hold" in row
+    assert "VPQ far +10.0 (± 0.0 / –): held" in row  # 30 on every seed: no spread, an exact difference
 
 
 def test_write_claims_rewrites_a_stale_report_and_check_writes_nothing(tmp_path, capsys):

@@ -70,6 +70,11 @@ BEYOND = (
 )  # fmt: skip
 
 
+# where, scenario by scenario, a learned predictor given the true past beats constant-velocity extrapolation
+AGAINST_CONSTANT_VELOCITY = ("fiptr-oracle-bev", "fiptr-oracle-bev-query-selection", "dense-oracle-bev")
+MARKS = {"held": "↑", "did not hold": "↓", "not separable from noise": "", "one seed": "?"}
+
+
 def verdict(better: list[float], worse: list[float], exact: tuple[bool, bool] = (False, False)) -> str:
     """'held', 'did not hold', 'not separable from noise', or 'one seed' where a side has fewer than two values.
     exact: whether each side is a single score without noise (a reference predictor's); the other is tested
@@ -139,6 +144,38 @@ def claim_row(claim: Claim, results: Path, preset: str) -> str:
             f"{'<br>'.join(cells)} |")  # fmt: skip
 
 
+def scenario_table(results: Path, preset: str) -> list[str]:
+    """Per learned entry of AGAINST_CONSTANT_VELOCITY and scenario of the test split: its VPQ near / far minus
+    constant velocity's, each marked by the one-sample verdict (MARKS). Empty until constant velocity is scored."""
+    from simdata.config import SCENARIOS
+
+    cv = entry_records(results, preset, MAIN, "constant-velocity")
+    if not cv:
+        return []
+    fixed = cv[0]["metrics"].get("per_scenario", {})
+    scenarios = [s for s in SCENARIOS if s in fixed]
+    lines = ["| VPQ near / far minus constant velocity | " + " | ".join(f"{s} ({fixed[s]['samples']})"
+             for s in scenarios) + " |", "|---" * (len(scenarios) + 1) + "|"]  # fmt: skip
+    for name in AGAINST_CONSTANT_VELOCITY:
+        records = entry_records(results, preset, MAIN, name)
+        if not records:
+            continue
+        cells = []
+        for s in scenarios:
+            parts = []
+            for key in VPQ:
+                values = [100 * r["metrics"]["per_scenario"][s][key] for r in records
+                          if s in r["metrics"].get("per_scenario", {})]  # fmt: skip
+                if not values:
+                    parts.append("–")
+                    continue
+                diff = statistics.fmean(values) - 100 * fixed[s][key]
+                parts.append(f"{diff:+.1f}{MARKS[verdict(values, [100 * fixed[s][key]], exact=(False, True))]}")
+            cells.append(" / ".join(parts))
+        lines.append(f"| `{name}` ({len(records)} seed{'s' * (len(records) > 1)}) | " + " | ".join(cells) + " |")
+    return lines if len(lines) > 2 and scenarios else []
+
+
 def claims_report(results: Path, preset: str) -> str:
     head = [f"# The paper's claims on `{preset}`", "",
             "From the suites' records (`python -m benchmarks.claims`): per metric, the first entry's mean minus the "
@@ -150,7 +187,13 @@ def claims_report(results: Path, preset: str) -> str:
               "A reference predictor's score is exact (no seeds): the other side's seeds are tested against it.", "",
               *head[-2:]]  # fmt: skip
     rows = [claim_row(c, results, preset) for c in CLAIMS]
-    return "\n".join(head + rows + beyond + [claim_row(c, results, preset) for c in BEYOND]) + "\n"
+    lines = head + rows + beyond + [claim_row(c, results, preset) for c in BEYOND]
+    scenarios = scenario_table(results, preset)
+    if scenarios:
+        lines += ["", "By scenario of the test split (samples in brackets): the mean over seeds minus constant "
+                  "velocity's, ↑ ahead of it and ↓ behind it at 5 % (a one-sample t-test over seeds), unmarked not "
+                  "separable from noise, ? one seed.", "", *scenarios]  # fmt: skip
+    return "\n".join(lines) + "\n"
 
 
 def claims_path(results: Path, preset: str) -> Path:

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+import benchmarks.claims as claims
 from benchmarks.claims import BEYOND, CLAIMS, claims_path, claims_report, main, verdict, write_claims
 from benchmarks.results_doc import RESULTS
 
@@ -85,6 +86,34 @@ def test_a_row_against_a_reference_predictor_gives_the_trained_sides_budget(tmp_
     # VPQ near: 62 ± 2 against an exact 89, t = -27 / (2 / sqrt(3)) = -23.4, p = 0.002
     assert "| 3 / 1 | 4,000 (rev. 2) | VPQ near -27.0 (± 2.0 / –): did not hold" in row
     assert "VPQ far +10.0 (± 0.0 / –): held" in row  # 30 on every seed: no spread, an exact difference
+
+
+def test_the_scenario_table_marks_where_a_learned_predictor_beats_constant_velocity(tmp_path):
+    def scenarios(highway: tuple[float, float], racetrack: tuple[float, float]) -> dict:
+        return {s: {"vpq_near": near, "vpq_far": far, "samples": n}
+                for s, (near, far), n in (("highway", highway, 102), ("racetrack", racetrack, 34))}  # fmt: skip
+
+    def write(entry: str, seed: int | None, per_scenario: dict) -> None:
+        folder = tmp_path / "small-main" / "runs" / entry / (f"seed{seed}" if seed is not None else "")
+        folder.mkdir(parents=True)
+        metrics = {"iou_near": 0.5, "iou_far": 0.4, "vpq_near": 0.5, "vpq_far": 0.4, "per_scenario": per_scenario}
+        record = {"entry": entry, "seed": seed, "metrics": metrics, "config": {"train": {"steps": 4000}}}
+        if seed is None:
+            record["reference"] = entry
+        (folder / "record.json").write_text(json.dumps(record))
+
+    assert claims.scenario_table(tmp_path, "small") == []  # nothing to compare with yet
+    write("constant-velocity", None, scenarios((0.96, 0.96), (0.44, 0.55)))
+    for seed, (h, near, far) in enumerate([(0.70, 0.49, 0.50), (0.72, 0.50, 0.56), (0.74, 0.51, 0.62)]):
+        write("fiptr-oracle-bev", seed, scenarios((h, h), (near, far)))
+    write("dense-oracle-bev", 0, scenarios((0.90, 0.90), (0.60, 0.60)))
+    head, rule, fiptr, dense = claims.scenario_table(tmp_path, "small")
+    assert head == "| VPQ near / far minus constant velocity | highway (102) | racetrack (34) |"
+    # highway: 72 ± 2 against 96, t = -20.8; racetrack near 50 ± 1 against 44, t = 10.4, p = 0.009; far 56 ± 6
+    # against 55, t = 0.29, p = 0.8
+    assert fiptr == "| `fiptr-oracle-bev` (3 seeds) | -24.0↓ / -24.0↓ | +6.0↑ / +1.0 |"
+    assert dense == "| `dense-oracle-bev` (1 seed) | -6.0? / -6.0? | +16.0? / +5.0? |"
+    assert "| `dense-oracle-bev` (1 seed) |" in claims_report(tmp_path, "small")
 
 
 def test_write_claims_rewrites_a_stale_report_and_check_writes_nothing(tmp_path, capsys):

@@ -55,13 +55,16 @@ def suite_curves(out: Path, records: Sequence[Mapping[str, Any]]) -> dict[str, l
 
 def against_minutes(curves: dict[str, list[dict[str, Any]]], key: str) -> dict[str, tuple[list[float], list[float]]]:
     """Per entry: (training minutes, validation `key` in percent) at each validation step that all its runs
-    reached, both the mean over the runs."""
+    reached, both the mean over the runs. A run's validations on another number of samples than its first (the
+    last, on the whole split) are left out: a curve compares like with like."""
     out = {}
     for entry, runs in curves.items():
-        steps = sorted(set.intersection(*({r["step"] for r in c["val"]} for c in runs)))
+        kept = [[(r, m) for r, m in zip(c["val"], c["val_minutes"]) if r.get("samples") == c["val"][0].get("samples")]
+                for c in runs if c["val"]]  # fmt: skip
+        steps = sorted(set.intersection(*({r["step"] for r, _ in k} for k in kept))) if kept else []
         if not steps:
             continue
-        at = [{r["step"]: (m, r[key]) for r, m in zip(c["val"], c["val_minutes"])} for c in runs]
+        at = [{r["step"]: (m, r[key]) for r, m in k} for k in kept]
         out[entry] = ([statistics.fmean(a[s][0] for a in at) for s in steps],
                       [100 * statistics.fmean(a[s][1] for a in at) for s in steps])  # fmt: skip
     return out

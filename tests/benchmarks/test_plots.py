@@ -111,6 +111,15 @@ def test_validations_are_placed_at_the_training_minutes_they_were_reached_across
     assert series["e"][1] == pytest.approx([75.0, 150.0])
 
 
+def test_a_learning_curve_leaves_out_the_validation_on_another_number_of_samples():
+    from benchmarks.curves import against_minutes
+
+    val = [{"step": s, "split": "val", "vpq_near": v, "samples": n} for s, v, n in ((250, 0.4, 64), (500, 0.6, 64),
+                                                                                   (750, 0.5, 272))]  # fmt: skip
+    series = against_minutes({"e": [{"val": val, "val_minutes": [1.0, 2.0, 3.0]}]}, "vpq_near")
+    assert series["e"] == ([1.0, 2.0], [pytest.approx(40.0), pytest.approx(60.0)])  # not the last, on all 272
+
+
 def test_a_suite_report_draws_its_runs_learning_curves_against_minutes(tmp_path, matplotlib):
     import cv2
 

@@ -191,8 +191,8 @@ def claims_report(results: Path, preset: str) -> str:
     scenarios = scenario_table(results, preset)
     if scenarios:
         lines += ["", "By scenario of the test split (samples in brackets): the mean over seeds minus constant "
-                  "velocity's, ↑ ahead of it and ↓ behind it at 5 % (a one-sample t-test over seeds), unmarked not "
-                  "separable from noise, ? one seed.", "", *scenarios]  # fmt: skip
+                  f"velocity's, ↑ ahead of it and ↓ behind it at {ALPHA:.0%} (a one-sample t-test over seeds), "
+                  "unmarked not separable from noise, ? one seed.", "", *scenarios]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 

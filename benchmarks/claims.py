@@ -19,6 +19,7 @@ from pathlib import Path
 
 from benchmarks.records import METRIC_TITLES, RunRecord, load_record, record_paths
 from benchmarks.reports import table_values
+from benchmarks.scenarios import samples_of, scenario_order, scenario_scores
 from benchmarks.suites import BRANCHES, ENCODERS, MAIN, MATCHING, PREDICTOR, SHARED, Entry, Suite
 from simdata.storage import write_text_atomic
 
@@ -113,10 +114,15 @@ def _spread(values: list[float]) -> str:
     return f"{statistics.stdev(values):.1f}" if len(values) > 1 else "–"
 
 
+def _is_reference(records: list[RunRecord]) -> bool:
+    """A reference predictor's records (static, constant velocity): one exact score, no seeds, no budget."""
+    return bool(records[0].get("reference"))
+
+
 def _budget(records: list[RunRecord]) -> str:
     """Training steps and model revision (a record without one predates revision 2), e.g. '1,000 (rev. 1)'; '–'
     for a reference predictor."""
-    if records[0].get("reference"):
+    if _is_reference(records):
         return "–"
     found = sorted({(r["config"]["train"]["steps"], r.get("model_revision", 1)) for r in records if "config" in r})
     return " / ".join(f"{steps:,} (rev. {rev})" for steps, rev in found) or "?"
@@ -129,7 +135,7 @@ def claim_row(claim: Claim, results: Path, preset: str) -> str:
         missing = " and ".join(e for e, r in ((claim.better, a), (claim.worse, b)) if not r)
         return f"| {claim.text} | `{claim.better}` vs `{claim.worse}` | – | – | not run ({missing}) |"
     values_a, values_b = [table_values(r) for r in a], [table_values(r) for r in b]
-    exact = (not suite_entry(claim.suite, claim.better).trained, not suite_entry(claim.suite, claim.worse).trained)
+    exact = (_is_reference(a), _is_reference(b))
     cells = []
     for key in claim.metrics:
         va, vb = [v[key] for v in values_a], [v[key] for v in values_b]
@@ -147,33 +153,32 @@ def claim_row(claim: Claim, results: Path, preset: str) -> str:
 def scenario_table(results: Path, preset: str) -> list[str]:
     """Per learned entry of AGAINST_CONSTANT_VELOCITY and scenario of the test split: its VPQ near / far minus
     constant velocity's, each marked by the one-sample verdict (MARKS). Empty until constant velocity is scored."""
-    from simdata.config import SCENARIOS
-
-    cv = entry_records(results, preset, MAIN, "constant-velocity")
-    if not cv:
+    names = ["constant-velocity", *AGAINST_CONSTANT_VELOCITY]
+    scores = scenario_scores([r for name in names for r in entry_records(results, preset, MAIN, name)])
+    fixed = scores.pop("constant-velocity", {})
+    scenarios = scenario_order({"constant-velocity": fixed})
+    if not scenarios or not scores:
         return []
-    fixed = cv[0]["metrics"].get("per_scenario", {})
-    scenarios = [s for s in SCENARIOS if s in fixed]
-    lines = ["| VPQ near / far minus constant velocity | " + " | ".join(f"{s} ({fixed[s]['samples']})"
-             for s in scenarios) + " |", "|---" * (len(scenarios) + 1) + "|"]  # fmt: skip
+    samples = samples_of({"constant-velocity": fixed})
+    lines = ["| VPQ near / far minus constant velocity | " + " | ".join(f"{s} ({samples[s]})" for s in scenarios)
+             + " |", "|---" * (len(scenarios) + 1) + "|"]  # fmt: skip
     for name in AGAINST_CONSTANT_VELOCITY:
-        records = entry_records(results, preset, MAIN, name)
-        if not records:
+        if name not in scores:
             continue
         cells = []
         for s in scenarios:
-            parts = []
-            for key in VPQ:
-                values = [100 * r["metrics"]["per_scenario"][s][key] for r in records
-                          if s in r["metrics"].get("per_scenario", {})]  # fmt: skip
-                if not values:
-                    parts.append("–")
-                    continue
-                diff = statistics.fmean(values) - 100 * fixed[s][key]
-                parts.append(f"{diff:+.1f}{MARKS[verdict(values, [100 * fixed[s][key]], exact=(False, True))]}")
-            cells.append(" / ".join(parts))
-        lines.append(f"| `{name}` ({len(records)} seed{'s' * (len(records) > 1)}) | " + " | ".join(cells) + " |")
-    return lines if len(lines) > 2 and scenarios else []
+            by_metric = scores[name].get(s)
+            if by_metric is None:
+                cells.append("– / –")
+                continue
+            reference = [fixed[s][key][0] for key in VPQ]
+            cells.append(" / ".join(
+                f"{statistics.fmean(by_metric[key]) - ref:+.1f}"
+                f"{MARKS[verdict(by_metric[key], [ref], exact=(False, True))]}"
+                for key, ref in zip(VPQ, reference)))  # fmt: skip
+        seeds = len(next(iter(scores[name].values()))["samples"])
+        lines.append(f"| `{name}` ({seeds} seed{'s' * (seeds > 1)}) | " + " | ".join(cells) + " |")
+    return lines
 
 
 def claims_report(results: Path, preset: str) -> str:

@@ -90,7 +90,7 @@ def test_a_row_against_a_reference_predictor_gives_the_trained_sides_budget(tmp_
 
 def test_the_scenario_table_marks_where_a_learned_predictor_beats_constant_velocity(tmp_path):
     def scenarios(highway: tuple[float, float], racetrack: tuple[float, float]) -> dict:
-        return {s: {"vpq_near": near, "vpq_far": far, "samples": n}
+        return {s: {"iou_near": near, "iou_far": far, "vpq_near": near, "vpq_far": far, "samples": n}
                 for s, (near, far), n in (("highway", highway, 102), ("racetrack", racetrack, 34))}  # fmt: skip
 
     def write(entry: str, seed: int | None, per_scenario: dict) -> None:

@@ -1,10 +1,12 @@
 """The BEVFormer-style encoder: pillar projection by hand, masking, spatial cross-attention against a hand-worked
-average, the frame-to-frame alignment, and a tiny model that learns with it."""
+average, the frame-to-frame alignment, which camera a cell of the present BEV reads, and a tiny model that learns
+with it."""
 
 from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 import torch
 
@@ -137,6 +139,28 @@ def test_bevformer_encoder_shapes_and_gradients():
     assert dead == ["bev_pos"], dead
 
 
+@pytest.mark.parametrize(("x_m", "seen_by"), [(30.0, "CAM_FRONT"), (-30.0, "CAM_BACK")])
+def test_a_cell_of_the_present_bev_reads_only_the_present_images_of_the_camera_that_sees_it(x_m, seen_by):
+    from simdata.cameras import CAMERA_NAMES
+
+    # on the ego's axis 30 m ahead (behind) only CAM_FRONT (CAM_BACK) looks: the others' fields of view (65
+    # degrees, 90 at the back, yawed by 55 and 110) leave the axis out; past frames train no gradient by design.
+    # eval(): in training the backbone's batch norm couples all the images of a batch
+    enc = build_encoder(bevformer_config(), TINY_GRID, TINY_HW, past_frames=3).eval()
+    batch = camera_batch()
+    batch["images"].requires_grad_(True)
+    col, row = np.rint(TINY_GRID.ego_to_cell(np.array([x_m, 0.0]))).astype(int)
+    # a random readout: F0's channels end in a LayerNorm, whose plain sum over channels has no gradient at all
+    readout = torch.randn(TINY.embed_dim, generator=torch.Generator().manual_seed(0))
+    (enc(batch)["bev"][0, :, row, col] @ readout).backward()
+    grad = batch["images"].grad.abs().sum(dim=(3, 4, 5))  # [B, T, N]
+    reads = [name for name, g in zip(CAMERA_NAMES, grad[0, -1]) if g > 0]
+    assert reads == [seen_by], reads
+    assert grad[0, :-1].sum() == 0 and grad[1].sum() == 0
+
+
+# The loss falls as fast with blank images (the decoder's queries memorise two samples in 10 steps): that the
+# encoder reads the images, and where, is the test above's to show.
 def test_a_tiny_fipTR_with_the_bevformer_encoder_lowers_its_loss(tmp_path):
     from fiptr.model.fiptr import build_fiptr, build_targets
     from fiptr.model.losses import build_set_criterion, weighted_sum

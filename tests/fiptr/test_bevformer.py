@@ -153,6 +153,7 @@ def test_a_cell_of_the_present_bev_reads_only_the_present_images_of_the_camera_t
     # a random readout: F0's channels end in a LayerNorm, whose plain sum over channels has no gradient at all
     readout = torch.randn(TINY.embed_dim, generator=torch.Generator().manual_seed(0))
     (enc(batch)["bev"][0, :, row, col] @ readout).backward()
+    assert batch["images"].grad is not None
     grad = batch["images"].grad.abs().sum(dim=(3, 4, 5))  # [B, T, N]
     reads = [name for name, g in zip(CAMERA_NAMES, grad[0, -1]) if g > 0]
     assert reads == [seen_by], reads

@@ -156,10 +156,11 @@ def scenario_table(results: Path, preset: str) -> list[str]:
     names = ["constant-velocity", *AGAINST_CONSTANT_VELOCITY]
     scores = scenario_scores([r for name in names for r in entry_records(results, preset, MAIN, name)])
     fixed = scores.pop("constant-velocity", {})
-    scenarios = scenario_order({"constant-velocity": fixed})
+    reference = {"constant-velocity": fixed}
+    scenarios = scenario_order(reference)
     if not scenarios or not scores:
         return []
-    samples = samples_of({"constant-velocity": fixed})
+    samples = samples_of(reference)
     lines = ["| VPQ near / far minus constant velocity | " + " | ".join(f"{s} ({samples[s]})" for s in scenarios)
              + " |", "|---" * (len(scenarios) + 1) + "|"]  # fmt: skip
     for name in AGAINST_CONSTANT_VELOCITY:

@@ -68,11 +68,22 @@ BEYOND = (
           "fiptr-oracle-bev-query-selection", "constant-velocity"),
     Claim("The dense baseline with perfect perception beats constant velocity", MAIN, "dense-oracle-bev",
           "constant-velocity"),
+    # constant velocity knows each car's true velocity; occupancy-velocity measures it on the models' own input
+    Claim("FipTR with perfect perception beats constant velocity measured on its input", MAIN, "fiptr-oracle-bev",
+          "occupancy-velocity"),
+    Claim("FipTR with query selection beats constant velocity measured on its input", MAIN,
+          "fiptr-oracle-bev-query-selection", "occupancy-velocity"),
+    Claim("The dense baseline beats constant velocity measured on its input", MAIN, "dense-oracle-bev",
+          "occupancy-velocity"),
 )  # fmt: skip
 
 
-# where, scenario by scenario, a learned predictor given the true past beats constant-velocity extrapolation
+# where, scenario by scenario, a learned predictor given the true past beats each constant-velocity extrapolation
 AGAINST_CONSTANT_VELOCITY = ("fiptr-oracle-bev", "fiptr-oracle-bev-query-selection", "dense-oracle-bev")
+EXTRAPOLATIONS = {
+    "constant-velocity": "constant velocity's (true velocities)",
+    "occupancy-velocity": "occupancy-velocity's (velocities measured on the past occupancy)",
+}
 MARKS = {"held": "↑", "did not hold": "↓", "not separable from noise": "", "one seed": "?"}
 
 
@@ -150,18 +161,19 @@ def claim_row(claim: Claim, results: Path, preset: str) -> str:
             f"{'<br>'.join(cells)} |")  # fmt: skip
 
 
-def scenario_table(results: Path, preset: str) -> list[str]:
+def scenario_table(results: Path, preset: str, against: str = "constant-velocity") -> list[str]:
     """Per learned entry of AGAINST_CONSTANT_VELOCITY and scenario of the test split: its VPQ near / far minus
-    constant velocity's, each marked by the one-sample verdict (MARKS). Empty until constant velocity is scored."""
-    names = ["constant-velocity", *AGAINST_CONSTANT_VELOCITY]
+    those of reference `against` (a key of EXTRAPOLATIONS), each marked by the one-sample verdict (MARKS). Empty
+    until `against` is scored."""
+    names = [against, *AGAINST_CONSTANT_VELOCITY]
     scores = scenario_scores([r for name in names for r in entry_records(results, preset, MAIN, name)])
-    fixed = scores.pop("constant-velocity", {})
-    reference = {"constant-velocity": fixed}
+    fixed = scores.pop(against, {})
+    reference = {against: fixed}
     scenarios = scenario_order(reference)
     if not scenarios or not scores:
         return []
     samples = samples_of(reference)
-    lines = ["| VPQ near / far minus constant velocity | " + " | ".join(f"{s} ({samples[s]})" for s in scenarios)
+    lines = [f"| VPQ near / far minus {against} | " + " | ".join(f"{s} ({samples[s]})" for s in scenarios)
              + " |", "|---" * (len(scenarios) + 1) + "|"]  # fmt: skip
     for name in AGAINST_CONSTANT_VELOCITY:
         if name not in scores:
@@ -172,11 +184,11 @@ def scenario_table(results: Path, preset: str) -> list[str]:
             if by_metric is None:
                 cells.append("– / –")
                 continue
-            reference = [fixed[s][key][0] for key in VPQ]
+            exact = [fixed[s][key][0] for key in VPQ]
             cells.append(" / ".join(
                 f"{statistics.fmean(by_metric[key]) - ref:+.1f}"
                 f"{MARKS[verdict(by_metric[key], [ref], exact=(False, True))]}"
-                for key, ref in zip(VPQ, reference)))  # fmt: skip
+                for key, ref in zip(VPQ, exact)))  # fmt: skip
         seeds = len(next(iter(scores[name].values()))["samples"])
         lines.append(f"| `{name}` ({seeds} seed{'s' * (seeds > 1)}) | " + " | ".join(cells) + " |")
     return lines
@@ -194,11 +206,12 @@ def claims_report(results: Path, preset: str) -> str:
               *head[-2:]]  # fmt: skip
     rows = [claim_row(c, results, preset) for c in CLAIMS]
     lines = head + rows + beyond + [claim_row(c, results, preset) for c in BEYOND]
-    scenarios = scenario_table(results, preset)
-    if scenarios:
-        lines += ["", "By scenario of the test split (samples in brackets): the mean over seeds minus constant "
-                  f"velocity's, ↑ ahead of it and ↓ behind it at {ALPHA:.0%} (a one-sample t-test over seeds), "
-                  "unmarked not separable from noise, ? one seed.", "", *scenarios]  # fmt: skip
+    for against, whose in EXTRAPOLATIONS.items():
+        scenarios = scenario_table(results, preset, against)
+        if scenarios:
+            lines += ["", f"By scenario of the test split (samples in brackets): the mean over seeds minus {whose}, "
+                      f"↑ ahead of it and ↓ behind it at {ALPHA:.0%} (a one-sample t-test over seeds), unmarked not "
+                      "separable from noise, ? one seed.", "", *scenarios]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 

@@ -196,7 +196,7 @@ def score_checkpoint(checkpoint: Path, data: Path, device: str) -> dict[str, Any
 
 
 def score_reference(entry: Entry, data: Path, digest: str) -> RunRecord:
-    from fiptr.baselines.reference import build_reference_predictor
+    from fiptr.baselines.reference import REFERENCE_TRACKS, build_reference_predictor
     from fiptr.evaluate import evaluate
     from simdata.dataset import SimBEVDataset
 
@@ -204,6 +204,6 @@ def score_reference(entry: Entry, data: Path, digest: str) -> RunRecord:
     ds = SimBEVDataset(data, "test", cameras=False)
     predict = build_reference_predictor(entry.reference, grid=ds.grid, dt_s=ds.config.sim.keyframe_s)
     metrics = evaluate(ds, predict, ds.grid, progress=False)
-    return {"entry": entry.name, "reference": entry.reference, "track": "true present", "seed": None,
-            "overrides": [], "command": f"fiptr eval --predictor {entry.reference}", "metrics": metrics,
+    return {"entry": entry.name, "reference": entry.reference, "track": REFERENCE_TRACKS[entry.reference],
+            "seed": None, "overrides": [], "command": f"fiptr eval --predictor {entry.reference}", "metrics": metrics,
             "paper": entry.paper, "data_digest": digest}  # fmt: skip

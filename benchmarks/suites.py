@@ -86,6 +86,8 @@ MAIN = Suite(
     (
         Entry("static", reference="static"),
         Entry("constant-velocity", reference="constant-velocity"),
+        # constant velocity as the oracle-bev track's input allows it: measured on the past occupancy
+        Entry("occupancy-velocity", reference="occupancy-velocity"),
         Entry("fiptr-oracle-bev", track="oracle-bev"),
         Entry("dense-oracle-bev", track="oracle-bev", overrides=DENSE),
         Entry("fiptr-oracle-bev-query-selection", track="oracle-bev", overrides=QUERY_SELECTION),

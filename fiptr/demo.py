@@ -17,8 +17,9 @@ DEMO_SETS = ("train.lr=1e-3", "model.bev_stride=2")
 EXPLANATION = """\
 What the numbers mean (IoU: vehicle cells; VPQ: instances tracked with their ids, t = 0..4; near 30 m, far 100 m):
   static and constant-velocity read the true present boxes (constant-velocity also their true velocities), so
-  they score 100 at t = 0; FipTR reads only the true past occupancy (the oracle-bev track), after a minute of
-  training on {train} samples. Trained longer on the small preset it reaches the scores of the README's tables."""
+  they score 100 at t = 0; occupancy-velocity and FipTR read only the true past occupancy (the oracle-bev track):
+  the first moves each car along the velocity its past footprints show, the second learns, here for a minute on
+  {train} samples. Trained longer on the small preset it reaches the scores of the README's tables."""
 
 
 def run_demo(out: Path, *, workers: int = 2, steps: int = DEMO_STEPS) -> int:

@@ -32,7 +32,7 @@ def data(tmp_path_factory):
 def test_tiny_suite_runs_every_suites_entries_with_finite_numbers(data, tmp_path):
     suite = SUITES["tiny"]
     names = {e.name for e in suite.entries}
-    assert {"static", "constant-velocity", "fiptr-cameras", "fiptr-oracle-bev"} <= names
+    assert {"static", "constant-velocity", "occupancy-velocity", "fiptr-cameras", "fiptr-oracle-bev"} <= names
     ablations = ("predictor", "encoders", "shared", "matching", "branches", "pretrained")
     assert {"dense-oracle-bev", "dense-cameras", "fiptr-bevformer", "fiptr-cameras-query-selection"} <= names
     # every ablation entry runs, under its own name or as an identical run before it (a main-suite run; at `tiny`,
@@ -40,7 +40,7 @@ def test_tiny_suite_runs_every_suites_entries_with_finite_numbers(data, tmp_path
     same_as_before = ("fada", "multi-frame-mask", "bevdet4d-fada", "bevformer-fada", "none-shared",
                       "box-and-mask-branch", "scratch", "bevformer-scratch", "scratch-no-aux",
                       "lite0-no-aux")  # fmt: skip
-    assert len(names) == 22 and all(any(n.endswith(e.name) for n in names) or e.name in same_as_before
+    assert len(names) == 23 and all(any(n.endswith(e.name) for n in names) or e.name in same_as_before
                                     for s in ablations for e in SUITES[s].entries)  # fmt: skip
     out = tmp_path / "tiny"
     records = run_suite(suite, preset="tiny", out=out, data=data, steps=2, progress=False)
@@ -51,11 +51,13 @@ def test_tiny_suite_runs_every_suites_entries_with_finite_numbers(data, tmp_path
     assert {r["model"] for r in trained} == {"fiptr", "dense"}
     assert all(r["train_seconds"] > 0 and r["peak_rss_mib"] > 50 and r["config"]["train"]["seed"] == 0
                and "fiptr train --config" in r["command"] for r in trained)  # fmt: skip
-    assert {r["reference"] for r in records if "reference" in r} == {"static", "constant-velocity"}
+    references = {r["reference"] for r in records if "reference" in r}
+    assert references == {"static", "constant-velocity", "occupancy-velocity"}
     results = json.loads((out / "results.json").read_text())
     assert len(results["summary"]) == len(suite.entries)
     table = (out / "RESULTS.md").read_text()
     assert "| constant-velocity | true present | 1 |" in table and "| fiptr-cameras | cameras | 1 |" in table
+    assert "| occupancy-velocity | oracle-bev | 1 |" in table  # it reads what the oracle-bev models read
     assert "![IoU and VPQ against the horizon](horizon.png)" in table and (out / "horizon.png").exists()
     for track in ("oracle-bev", "cameras"):  # FipTR and the dense baseline on the same samples
         assert (out / f"qualitative_{track}.png").exists()

@@ -108,12 +108,21 @@ def test_the_scenario_table_marks_where_a_learned_predictor_beats_constant_veloc
         write("fiptr-oracle-bev", seed, scenarios((h, h), (near, far)))
     write("dense-oracle-bev", 0, scenarios((0.90, 0.90), (0.60, 0.60)))
     head, rule, fiptr, dense = claims.scenario_table(tmp_path, "small")
-    assert head == "| VPQ near / far minus constant velocity | highway (102) | racetrack (34) |"
+    assert head == "| VPQ near / far minus constant-velocity | highway (102) | racetrack (34) |"
     # highway: 72 ± 2 against 96, t = -20.8; racetrack near 50 ± 1 against 44, t = 10.4, p = 0.009; far 56 ± 6
     # against 55, t = 0.29, p = 0.8
     assert fiptr == "| `fiptr-oracle-bev` (3 seeds) | -24.0↓ / -24.0↓ | +6.0↑ / +1.0 |"
     assert dense == "| `dense-oracle-bev` (1 seed) | -6.0? / -6.0? | +16.0? / +5.0? |"
     assert "| `dense-oracle-bev` (1 seed) |" in claims_report(tmp_path, "small")
+    # the same against the other extrapolation, once it is scored: its own differences, its own table
+    assert claims.scenario_table(tmp_path, "small", "occupancy-velocity") == []
+    write("occupancy-velocity", None, scenarios((0.80, 0.78), (0.26, 0.35)))
+    head, _, fiptr, _ = claims.scenario_table(tmp_path, "small", "occupancy-velocity")
+    assert head == "| VPQ near / far minus occupancy-velocity | highway (102) | racetrack (34) |"
+    assert fiptr == "| `fiptr-oracle-bev` (3 seeds) | -8.0↓ / -6.0↓ | +24.0↑ / +21.0↑ |"
+    report = claims_report(tmp_path, "small")
+    assert "minus occupancy-velocity's (velocities measured on the past occupancy)" in report
+    assert report.index("minus constant-velocity |") < report.index("minus occupancy-velocity |")
 
 
 def test_write_claims_rewrites_a_stale_report_and_check_writes_nothing(tmp_path, capsys):

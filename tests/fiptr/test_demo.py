@@ -9,7 +9,7 @@ def test_demo_writes_every_result_and_says_what_they_mean(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--workers", "1", "--steps", "3"]) == 0
     printed = capsys.readouterr().out
-    for name in ("static", "constant-velocity", "fiptr"):
+    for name in ("static", "constant-velocity", "occupancy-velocity", "fiptr"):
         result = json.loads((out / f"eval_{name}.json").read_text())
         assert result["samples"] > 0 and 0 <= result["vpq_far"] <= 1
     fiptr = json.loads((out / "eval_fiptr.json").read_text())

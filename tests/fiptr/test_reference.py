@@ -39,6 +39,34 @@ def test_constant_velocity_is_exact_for_constant_velocity_motion(dataset):
     assert result["iou_far"] == 1.0 and result["vpq_far"] == 1.0 and result["vpq_near"] == 1.0
 
 
+def test_occupancy_velocity_moves_each_footprint_along_its_past_centroids():
+    """Hand-worked, on a 10 x 12 grid: car 1 (2 x 3 cells) moved 2 columns a frame over t = -2..0 and leaves the
+    grid's edge (cut at t = 3, gone at t = 4); car 2's centroid row went 5.5, 5.5, 6.5, a least-squares 0.5 rows
+    a frame, so it moves round(0.5 t) = 1, 1, 2, 2 rows; car 3 shows only at t = 0 and stands still."""
+    past = np.zeros((3, 10, 12), dtype=np.int64)
+    for k in range(3):
+        past[k, 1:3, 2 * k : 2 * k + 3] = 1
+    past[0, 5:7, 9:11] = past[1, 5:7, 9:11] = past[2, 6:8, 9:11] = 2
+    past[2, 0, 9:11] = 3
+    sample = {"past_instance": torch.from_numpy(past), "instance": torch.zeros(5, 10, 12, dtype=torch.int64)}
+    pred = build_reference_predictor("occupancy-velocity", grid=None, dt_s=0.5)(sample)  # type: ignore[arg-type]
+    want = np.zeros((5, 10, 12), dtype=np.int64)
+    for t, (car1_cols, car2_rows) in enumerate([(slice(4, 7), slice(6, 8)), (slice(6, 9), slice(7, 9)),
+                                                (slice(8, 11), slice(7, 9)), (slice(10, 12), slice(8, 10)),
+                                                (slice(0, 0), slice(8, 10))]):  # fmt: skip
+        want[t, 1:3, car1_cols] = 1
+        want[t, car2_rows, 9:11] = 2
+        want[t, 0, 9:11] = 3
+    assert np.array_equal(pred, want)
+
+
+def test_occupancy_velocity_is_exact_for_a_whole_cell_velocity_inside_the_grid(dataset):
+    """The straight episode's car moves 7 cells a frame: its past footprints say so exactly."""
+    predict = build_reference_predictor("occupancy-velocity", grid=dataset.grid, dt_s=0.5)
+    sample = dataset[0]
+    assert np.array_equal(predict(sample), sample["instance"].numpy())
+
+
 def test_unknown_predictor():
     with pytest.raises(ValueError, match="unknown predictor"):
         build_reference_predictor("oracle", grid=None, dt_s=0.5)  # type: ignore[arg-type]

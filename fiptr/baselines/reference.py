@@ -76,11 +76,12 @@ class OccupancyVelocityPredictor:
         out = np.zeros((T, H, W), dtype=np.int64)
         out[0] = past[-1]
         for i in np.unique(past[-1][past[-1] > 0]):
-            rows, cols = np.nonzero(past[-1] == i)
-            seen = [k for k in range(T_in) if (past[k] == i).any()]
+            masks = past == i  # (T_in, H, W)
+            rows, cols = np.nonzero(masks[-1])
+            seen = [k for k in range(T_in) if masks[k].any()]
             velocity = np.zeros(2)
             if len(seen) > 1:
-                centres = np.stack([np.argwhere(past[k] == i).mean(axis=0) for k in seen])  # (S, 2): row, col
+                centres = np.stack([np.argwhere(masks[k]).mean(axis=0) for k in seen])  # (S, 2): row, col
                 # the slope in closed form, not np.polyfit's LAPACK: a velocity of exactly k + 0.5 cells must
                 # round the same on every machine (t = -2, -1, 0 gives (c_0 - c_-2) / 2)
                 dt = np.array(seen, dtype=np.float64) - np.mean(seen)

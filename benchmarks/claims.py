@@ -78,8 +78,8 @@ BEYOND = (
 )  # fmt: skip
 
 
-# where, scenario by scenario, a learned predictor given the true past beats each constant-velocity extrapolation
-AGAINST_CONSTANT_VELOCITY = ("fiptr-oracle-bev", "fiptr-oracle-bev-query-selection", "dense-oracle-bev")
+# the learned entries given the true past, compared scenario by scenario with each constant-velocity extrapolation
+LEARNED_ORACLE_BEV = ("fiptr-oracle-bev", "fiptr-oracle-bev-query-selection", "dense-oracle-bev")
 EXTRAPOLATIONS = {
     "constant-velocity": "constant velocity's (true velocities)",
     "occupancy-velocity": "occupancy-velocity's (velocities measured on the past occupancy)",
@@ -162,10 +162,10 @@ def claim_row(claim: Claim, results: Path, preset: str) -> str:
 
 
 def scenario_table(results: Path, preset: str, against: str = "constant-velocity") -> list[str]:
-    """Per learned entry of AGAINST_CONSTANT_VELOCITY and scenario of the test split: its VPQ near / far minus
+    """Per learned entry of LEARNED_ORACLE_BEV and scenario of the test split: its VPQ near / far minus
     those of reference `against` (a key of EXTRAPOLATIONS), each marked by the one-sample verdict (MARKS). Empty
     until `against` is scored."""
-    names = [against, *AGAINST_CONSTANT_VELOCITY]
+    names = [against, *LEARNED_ORACLE_BEV]
     scores = scenario_scores([r for name in names for r in entry_records(results, preset, MAIN, name)])
     fixed = scores.pop(against, {})
     reference = {against: fixed}
@@ -175,7 +175,7 @@ def scenario_table(results: Path, preset: str, against: str = "constant-velocity
     samples = samples_of(reference)
     lines = [f"| VPQ near / far minus {against} | " + " | ".join(f"{s} ({samples[s]})" for s in scenarios)
              + " |", "|---" * (len(scenarios) + 1) + "|"]  # fmt: skip
-    for name in AGAINST_CONSTANT_VELOCITY:
+    for name in LEARNED_ORACLE_BEV:
         if name not in scores:
             continue
         cells = []

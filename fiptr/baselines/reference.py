@@ -20,7 +20,11 @@ from simdata.labels import rasterise_instances
 ReferenceName = Literal["static", "constant-velocity", "occupancy-velocity"]
 REFERENCE_PREDICTORS: tuple[str, ...] = get_args(ReferenceName)
 # what each one reads, a suite table's "track" column: occupancy-velocity sees the oracle-bev models' input
-REFERENCE_TRACKS = {"static": "true present", "constant-velocity": "true present", "occupancy-velocity": "oracle-bev"}
+REFERENCE_TRACKS: dict[ReferenceName, str] = {
+    "static": "true present",
+    "constant-velocity": "true present",
+    "occupancy-velocity": "oracle-bev",
+}
 
 
 class Predictor(Protocol):

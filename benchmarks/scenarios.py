@@ -59,7 +59,8 @@ def _cell(values: list[float]) -> str:
 
 def scenario_tables(scores: Scores) -> list[str]:
     """Markdown: a table of VPQ and one of IoU, a row per entry, a column per scenario, cells "near / far"
-    (mean ± std over runs); the header gives each scenario's test samples."""
+    (mean ± std over runs); the header gives each scenario's test samples, and a line names the simulator's
+    scenarios that no sample is of."""
     if not scores:
         return []
     order, samples = scenario_order(scores), samples_of(scores)
@@ -71,6 +72,10 @@ def scenario_tables(scores: Scores) -> list[str]:
             cells = [f"{_cell(by_scenario[s][f'{metric}_near'])} / {_cell(by_scenario[s][f'{metric}_far'])}"
                      if s in by_scenario else "–" for s in order]  # fmt: skip
             lines.append(f"| {entry} | " + " | ".join(cells) + " |")
+    absent = [s for s in SCENARIOS if s not in order]
+    if absent and len(absent) < len(SCENARIOS):  # of the simulator's scenarios (not nuScenes locations only)
+        lines += ["", f"No test sample is of {', '.join(absent)}: the split holds no episode of "
+                  f"{'it' if len(absent) == 1 else 'them'}."]  # fmt: skip
     return lines
 
 

@@ -8,6 +8,7 @@ import pytest
 
 from benchmarks.scenarios import bars_picture, main, scenario_order, scenario_scores, scenario_tables
 from fiptr.charts import SERIES
+from simdata.config import SCENARIOS
 
 
 def record(entry, by_scenario, samples=10):
@@ -36,7 +37,13 @@ def test_scores_are_each_runs_value_in_percent_and_the_tables_show_mean_and_spre
     assert lines[vpq + 3] == "| constant-velocity | 100.0 / 90.0 | – | 10.0 / 10.0 |"
     iou = lines.index("| IoU near / far | highway (10) | roundabout (10) | Boston (10) |")
     assert lines[iou + 2] == "| fiptr | 90.0 ± 0.0 / 80.0 ± 0.0 | 60.0 ± 14.1 / 50.0 ± 14.1 | – |"
+    assert lines[-1] == "No test sample is of exit, merge, intersection, racetrack: the split holds no episode of them."
     assert scenario_tables({}) == []
+    # nuScenes locations only: the simulator's scenarios are not missing, they are not there to have
+    boston = scenario_scores([record("cv", {"Boston": (0.1, 0.1, 0.1, 0.1)})])
+    assert not any(line.startswith("No test sample") for line in scenario_tables(boston))
+    one = scenario_scores([record("cv", {s: (0.1, 0.1, 0.1, 0.1) for s in SCENARIOS if s != "merge"})])
+    assert scenario_tables(one)[-1] == "No test sample is of merge: the split holds no episode of it."
 
 
 def test_the_bars_are_as_tall_as_the_scores_in_each_entrys_colour():

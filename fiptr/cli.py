@@ -207,30 +207,45 @@ def write_eval_video(args: argparse.Namespace, parser: argparse.ArgumentParser, 
 
 
 def cmd_diagnose(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from fiptr.diagnose import diagnose_model
+    from fiptr.baselines.reference import build_reference_predictor
+    from fiptr.diagnose import OUTCOMES, diagnose_model, diagnose_predictor
     from fiptr.diagnose_picture import diagnosis_picture
     from fiptr.evaluate import format_scores, trained_precision
     from simdata.show import write_png
     from simdata.storage import write_json_atomic
 
-    ckpt = open_checkpoint(args, parser)
+    if args.predictor is not None and args.out is None:
+        fail(parser, "--predictor needs --out JSON (a checkpoint's diagnosis goes beside it by default)")
+    ckpt = open_checkpoint(args, parser) if args.checkpoint is not None else None
     ds = open_split(args, parser, ckpt)
-    check_fits(args, parser, ckpt, ds)
-    model = ckpt.model(args.device)
-    out = args.out or args.checkpoint.with_name(f"diagnosis_{args.split}.json")
-    result = diagnose_model(model, ds, threshold=ckpt.run.model.mask_threshold, device=args.device, limit=args.limit,
-                            amp=trained_precision(ckpt, args.device), progress=not args.quiet)  # fmt: skip
-    result = {**result, "checkpoint": str(args.checkpoint), "step": ckpt.step, "data": str(args.data),
-              "split": args.split}  # fmt: skip
+    if ckpt is not None:
+        check_fits(args, parser, ckpt, ds)
+        out = args.out or args.checkpoint.with_name(f"diagnosis_{args.split}.json")
+        result = diagnose_model(ckpt.model(args.device), ds, threshold=ckpt.run.model.mask_threshold,
+                                device=args.device, limit=args.limit, amp=trained_precision(ckpt, args.device),
+                                progress=not args.quiet)  # fmt: skip
+        name = Path(args.checkpoint).parent.name or str(args.checkpoint)
+        result = {**result, "checkpoint": str(args.checkpoint), "step": ckpt.step}
+        title = f"{args.checkpoint} (step {ckpt.step}), {args.split} split"
+    else:
+        out, name = args.out, args.predictor
+        predict = build_reference_predictor(args.predictor, grid=ds.grid, dt_s=ds.config.sim.keyframe_s)
+        result = {**diagnose_predictor(predict, ds, limit=args.limit, progress=not args.quiet),
+                  "predictor": args.predictor}  # fmt: skip
+        title = f"{args.predictor}, {args.split} split"
+    result = {**result, "data": str(args.data), "split": args.split}
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out, result)
-    title = f"{args.checkpoint} (step {ckpt.step}), {args.split} split"
     write_png(out.with_suffix(".png"), diagnosis_picture(result, title))
     far = result["outcomes"]["far"]
-    shares = {o: sum(far[t][o] for t in far) / max(sum(far[t]["instances"] for t in far), 1)
-              for o in ("matched", "merged", "fragmented", "poor_overlap", "under_threshold", "missed")}  # fmt: skip
-    print(format_scores(Path(args.checkpoint).parent.name, {**result["scores"], "samples": result["samples"]}))
+    shares = {o: sum(far[t][o] for t in far) / max(sum(far[t]["instances"] for t in far), 1) for o in OUTCOMES}
+    print(format_scores(name, {**result["scores"], "samples": result["samples"]}))
     print("far, all frames: " + ", ".join(f"{o.replace('_', ' ')} {100 * v:.1f} %" for o, v in shares.items()))
+    last = max(result["matched_by_present_speed"]["near"], key=int)
+    by_speed = result["matched_by_present_speed"]["near"][last]
+    print(f"near, t = {last}, matched by speed at t = 0: " + ", ".join(
+        f"{b}{' m/s' * (b != 'entering')} {100 * c['matched'] / c['instances']:.1f} % of {c['instances']}"
+        for b, c in by_speed.items()))  # fmt: skip
     if "preferred_threshold" in result:
         print(f"preferred mask threshold {result['preferred_threshold']:g} (used {result['threshold']:g})")
     print(f"wrote {out} and {out.with_suffix('.png')}")
@@ -355,15 +370,19 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
 
     p = subs["diagnose"] = sub.add_parser(
         "diagnose",
-        help="why a checkpoint scores what it scores: per frame and range, matched / merged / fragmented / "
-        "missed instances, false positives, scores, centre error, the best mask threshold (JSON and PNG)",
+        help="why a checkpoint (or a reference predictor) scores what it scores: per frame and range, matched / "
+        "merged / fragmented / missed instances, false positives, scores, centre error, the best mask threshold, "
+        "the matched share by speed (JSON and PNG)",
     )
-    p.add_argument("--checkpoint", type=Path, required=True, help="RUN/checkpoint.pt written by fiptr train")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--checkpoint", type=Path, help="RUN/checkpoint.pt written by fiptr train")
+    what.add_argument("--predictor", choices=REFERENCE_PREDICTORS, help="a reference predictor (needs --out)")
     p.add_argument("--data", type=Path, required=True)
     p.add_argument("--split", choices=("train", "val", "test"), default="val")
     p.add_argument("--limit", type=positive_int, help="the first N samples of the split (default: all)")
     p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:1, ...")
-    p.add_argument("--out", type=Path, help="JSON to write, the PNG beside it (default: RUN/diagnosis_SPLIT.json)")
+    p.add_argument("--out", type=Path, help="JSON to write, the PNG beside it (default for --checkpoint: "
+                   "RUN/diagnosis_SPLIT.json)")  # fmt: skip
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_diagnose)
 

@@ -11,12 +11,15 @@ another id than the instance's earlier match, which VPQ scores as errors), or el
 Beside it: the false positives (predicted instances that match no ground truth) by area; the scores (mean
 foreground probability) of matched and unmatched predicted instances; for a model with a box branch (its
 instance q + 1 is query q, as FipTR's inference numbers them) the class scores of all queries and of the queries
-whose instance matched at t = 0, the matched queries' box centre error, and detection mAP; and VPQ over a sweep of
-mask thresholds, with the one the split prefers.
+whose instance matched at t = 0, the matched queries' box centre error, and detection mAP; VPQ over a sweep of
+mask thresholds, with the one the split prefers; and the share of ground-truth instances matched in each frame by
+their ground speed at t = 0 (SPEED_EDGES_M_S; "entering": not there at t = 0), which tells a model that cannot
+carry fast cars far from one that fails everywhere. `diagnose_predictor` does the same for a reference predictor.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -24,12 +27,27 @@ import torch
 from tqdm import tqdm
 
 from fiptr.evaluate import RANGES_M, RangeMetrics
+from simdata.geometry import VX, VY
 
 OUTCOMES = ("matched", "merged", "fragmented", "poor_overlap", "under_threshold", "missed")
 FP_AREA_EDGES_M2 = (4.0, 16.0, 64.0)  # false positives binned < 4, 4-16, 16-64, >= 64 m² (a car is ~9 m²)
 SCORE_BINS = 10  # histograms over [0, 1]
 THRESHOLDS = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6)
 LOW_PROBABILITY = 0.1
+SPEED_EDGES_M_S = (2.0, 10.0, 20.0)  # ground speed at t = 0: still, urban, fast; 20 m/s is 40 m in 2 s
+SPEED_BINS = ("<2", "2-10", "10-20", ">=20", "entering")
+
+
+def speed_bin(speed_m_s: float | None) -> str:
+    """The SPEED_BINS label of a ground-truth instance's speed at t = 0 (None: it is not there at t = 0)."""
+    if speed_m_s is None:
+        return SPEED_BINS[-1]
+    return SPEED_BINS[int(np.searchsorted(SPEED_EDGES_M_S, speed_m_s, "right"))]
+
+
+def present_speeds(boxes: np.ndarray, ids: np.ndarray) -> dict[int, float]:
+    """{instance id: ground speed m/s} of the present boxes [N, 9] and their ids [N]."""
+    return {int(g): float(np.hypot(b[VX], b[VY])) for g, b in zip(ids.tolist(), boxes)}
 
 
 def frame_breakdown(pred: np.ndarray, gt: np.ndarray, prob: np.ndarray) -> dict[str, Any]:
@@ -91,21 +109,28 @@ class Diagnosis:
         self.scores: dict[str, dict[str, list[float]]] = {r: {"matched": [], "unmatched": []} for r in self.crops}
         self.query_scores: dict[str, list[float]] = {"all": [], "matched": []}
         self.centre_errors_m: list[float] = []
+        # range -> frame -> speed bin -> [matched, instances]
+        self.by_speed = {r: [{b: [0, 0] for b in SPEED_BINS} for _ in range(frames)] for r in self.crops}
         self.samples = 0
 
     def update(self, pred: np.ndarray, gt: np.ndarray, prob: np.ndarray, *, query_scores: np.ndarray | None = None,
                boxes: np.ndarray | None = None, gt_boxes: np.ndarray | None = None,
-               gt_ids: np.ndarray | None = None) -> None:  # fmt: skip
+               gt_ids: np.ndarray | None = None, speeds: dict[int, float] | None = None) -> None:  # fmt: skip
         """One sample: pred, gt [T, H, W] ids, prob [T, H, W]; for a model with a box branch also the class scores
-        of its queries [Q], their decoded boxes [Q, 9], and the ground truth's boxes [G, 9] with their ids [G]."""
+        of its queries [Q], their decoded boxes [Q, 9], and the ground truth's boxes [G, 9] with their ids [G];
+        `speeds` {gt id: ground speed at t = 0} (`present_speeds`) for the breakdown by speed."""
         self.samples += 1
         for name, (rows, cols) in self.crops.items():
             last: dict[int, int] = {}  # gt id -> the pred id it last matched (VPQ's id memory)
             for t in range(self.frames):
                 b = frame_breakdown(pred[t, rows, cols], gt[t, rows, cols], prob[t, rows, cols])
                 counts = self.counts[name][t]
-                for o in b["outcome"].values():
+                for g, o in b["outcome"].items():
                     counts[o] += 1
+                    if speeds is not None:
+                        cell = self.by_speed[name][t][speed_bin(speeds.get(g))]
+                        cell[0] += o == "matched"
+                        cell[1] += 1
                 for g, p in b["match"].items():
                     counts["switched"] += int(last.get(g, p) != p)
                     last[g] = p
@@ -129,7 +154,8 @@ class Diagnosis:
                     self.centre_errors_m.append(float(np.linalg.norm(boxes[q, :2] - gt_boxes[k[0], :2])))
 
     def compute(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"samples": self.samples, "outcomes": {}, "false_positives_by_area_m2": {}}
+        out: dict[str, Any] = {"samples": self.samples, "outcomes": {}, "false_positives_by_area_m2": {},
+                               "matched_by_present_speed": {}}  # fmt: skip
         edges = ("<" + str(FP_AREA_EDGES_M2[0]),) + tuple(
             f"{a:g}-{b:g}" for a, b in zip(FP_AREA_EDGES_M2, FP_AREA_EDGES_M2[1:])
         ) + (f">={FP_AREA_EDGES_M2[-1]:g}",)  # fmt: skip
@@ -138,6 +164,10 @@ class Diagnosis:
                                      for t, c in enumerate(self.counts[name])}  # fmt: skip
             out["false_positives_by_area_m2"][name] = {str(t): dict(zip(edges, bins))
                                                        for t, bins in enumerate(self.fp_area[name])}  # fmt: skip
+            out["matched_by_present_speed"][name] = {
+                str(t): {b: {"matched": m, "instances": n} for b, (m, n) in by.items() if n}
+                for t, by in enumerate(self.by_speed[name])
+            }  # fmt: skip
         out["instance_scores"] = {name: {k: _histogram(v) for k, v in s.items()} for name, s in self.scores.items()}
         out["score_bins"] = np.linspace(0, 1, SCORE_BINS + 1).round(3).tolist()
         if self.query_scores["all"]:
@@ -194,7 +224,8 @@ def diagnose_model(model: Any, dataset: Any, *, threshold: float, device: str = 
             if has_boxes:
                 extras = {"query_scores": scores[b], "boxes": boxes[b], "gt_boxes": batch["boxes"][b].cpu().numpy(),
                           "gt_ids": batch["instance_ids"][b].cpu().numpy()}  # fmt: skip
-            diagnosis.update(pred[b], gt[b], prob[b], **extras)
+            speeds = present_speeds(batch["boxes"][b].cpu().numpy(), batch["instance_ids"][b].cpu().numpy())
+            diagnosis.update(pred[b], gt[b], prob[b], speeds=speeds, **extras)
     if diagnosis is None:
         raise ValueError("nothing to diagnose: the split has no samples")
     result = diagnosis.compute()
@@ -207,4 +238,26 @@ def diagnose_model(model: Any, dataset: Any, *, threshold: float, device: str = 
         result["preferred_threshold"] = max(swept, key=lambda th: sum(swept[th][f"vpq_{r}"] for r in RANGES_M))
     if "query_scores" in result:
         result["detection"] = detection.compute()
+    return result
+
+
+def diagnose_predictor(predict: Callable[[dict[str, Any]], np.ndarray], dataset: Any, *, limit: int | None = None,
+                       progress: bool = True) -> dict[str, Any]:  # fmt: skip
+    """The diagnosis of a reference predictor (fiptr.baselines.reference: predict(sample) -> ids [T, H, W]) on (the
+    first `limit` samples of) a split: its instances are its own, so their "probability" is their footprint."""
+    n = len(dataset) if limit is None else min(limit, len(dataset))
+    diagnosis: Diagnosis | None = None
+    metrics = RangeMetrics(dataset.grid)
+    for i in tqdm(range(n), desc="diagnose", unit="sample", disable=not progress, dynamic_ncols=True):
+        sample = dataset[i]
+        gt = np.asarray(sample["instance"])
+        pred = predict(sample)
+        metrics.update(pred[None], gt[None])
+        diagnosis = diagnosis or Diagnosis(dataset.grid, gt.shape[0])
+        speeds = present_speeds(np.asarray(sample["boxes"]), np.asarray(sample["instance_ids"]))
+        diagnosis.update(pred, gt, (pred > 0).astype(np.float64), speeds=speeds)
+    if diagnosis is None:
+        raise ValueError("nothing to diagnose: the split has no samples")
+    result = diagnosis.compute()
+    result["scores"] = {k: v for k, v in metrics.compute().items() if k != "samples"}
     return result

@@ -1,5 +1,6 @@
 """The picture of a `fiptr diagnose` result: what became of the ground truth per frame (near, far), the false
-positives by area, the scores of matched and unmatched instances, and VPQ against the mask threshold."""
+positives by area, the scores of matched and unmatched instances, VPQ against the mask threshold, and the share
+of the ground truth matched by its speed at t = 0."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import cv2
 import numpy as np
 
 from fiptr.charts import FONT, SERIES, SIZE, lines, panel, stacked_bars
-from fiptr.diagnose import OUTCOMES
+from fiptr.diagnose import OUTCOMES, SPEED_BINS
 
 COLOURS = {  # RGB; matched green, the failures warm to cold
     "matched": (44, 160, 44), "merged": (214, 39, 40), "fragmented": (255, 127, 14),
@@ -47,7 +48,7 @@ def diagnosis_picture(result: dict[str, Any], title: str = "") -> np.ndarray:
         second.append(lines("VPQ (%) vs mask threshold", series, 100.0,
                             {"used": result["threshold"], "best": result["preferred_threshold"]}))  # fmt: skip
     else:
-        note = ["no mask threshold: this model's", "instances come from its post-processing"]
+        note = ["no mask threshold: its instances come", "from post-processing or a reference rule"]
         second.append(_text_panel("VPQ (%) vs mask threshold", note))
     rows = [f"samples {result['samples']}"]
     rows += [f"VPQ {r} {100 * result['scores'][f'vpq_{r}']:.1f}  IoU {100 * result['scores'][f'iou_{r}']:.1f}"
@@ -66,7 +67,26 @@ def diagnosis_picture(result: dict[str, Any], title: str = "") -> np.ndarray:
         x += 24 + 8 * len(o)
     head = np.full((22, 3 * SIZE[0], 3), 255, np.uint8)
     cv2.putText(head, title, (8, 16), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-    return np.vstack([head, first_row, legend, np.hstack(second)])
+    third = [_by_speed(result, name) for name in ("near", "far")]
+    third.append(_text_panel("matched by speed at t = 0", [
+        "share of ground-truth instances matched", "(IoU > 0.5) per frame, by their ground",
+        "speed at t = 0; entering: not there", "at t = 0"]))  # fmt: skip
+    return np.vstack([head, first_row, legend, np.hstack(second), np.hstack(third)])
+
+
+def _by_speed(result: dict[str, Any], name: str) -> np.ndarray:
+    per_t = result.get("matched_by_present_speed", {}).get(name, {})
+    frames = sorted(per_t, key=int)
+    bins = [b for b in SPEED_BINS if any(b in per_t[t] for t in frames)]
+    series = {
+        f"{b}{' m/s' * (b != 'entering')}": (
+            [float(t) for t in frames if b in per_t[t]],
+            [100 * per_t[t][b]["matched"] / per_t[t][b]["instances"] for t in frames if b in per_t[t]],
+        )
+        for b in bins
+    }
+    return lines(f"matched (%), {name}, by speed at t = 0", series, 100.0,
+                 ticks=[float(t) for t in frames])  # fmt: skip
 
 
 def _text_panel(title: str, rows: list[str]) -> np.ndarray:

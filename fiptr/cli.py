@@ -246,6 +246,10 @@ def cmd_diagnose(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
     print(f"near, t = {last}, matched by speed at t = 0: " + ", ".join(
         f"{b}{' m/s' * (b != 'entering')} {100 * c['matched'] / c['instances']:.1f} % of {c['instances']}"
         for b, c in by_speed.items()))  # fmt: skip
+    print(f"near, ids matched at t = 0 at t = {last}: " + ", ".join(
+        f"{b}{' m/s' * (b != 'entering')} median IoU {c['median_iou']:.2f} (gone "
+        f"{100 * c['gone'] / c['instances']:.1f} %)"
+        for b, c in result["followed_to_last_frame"]["near"].items()))  # fmt: skip
     if "preferred_threshold" in result:
         print(f"preferred mask threshold {result['preferred_threshold']:g} (used {result['threshold']:g})")
     print(f"wrote {out} and {out.with_suffix('.png')}")

@@ -14,7 +14,9 @@ instance q + 1 is query q, as FipTR's inference numbers them) the class scores o
 whose instance matched at t = 0, the matched queries' box centre error, and detection mAP; VPQ over a sweep of
 mask thresholds, with the one the split prefers; and the share of ground-truth instances matched in each frame by
 their ground speed at t = 0 (SPEED_EDGES_M_S; "entering": not there at t = 0), which tells a model that cannot
-carry fast cars far from one that fails everywhere. `diagnose_predictor` does the same for a reference predictor.
+carry fast cars far from one that fails everywhere, with, per speed, how well the id each instance matched at t = 0
+still covers it in the last frame (or whether that id is gone). `diagnose_predictor` does the same for a reference
+predictor.
 """
 
 from __future__ import annotations
@@ -111,6 +113,10 @@ class Diagnosis:
         self.centre_errors_m: list[float] = []
         # range -> frame -> speed bin -> [matched, instances]
         self.by_speed = {r: [{b: [0, 0] for b in SPEED_BINS} for _ in range(frames)] for r in self.crops}
+        # range -> speed bin -> the last frame's IoU of each instance matched at t = 0 with that same predicted id
+        # (0 when the id is gone), and how many of those ids are gone
+        self.followed: dict[str, dict[str, list[float]]] = {r: {} for r in self.crops}
+        self.gone: dict[str, dict[str, int]] = {r: {} for r in self.crops}
         self.samples = 0
 
     def update(self, pred: np.ndarray, gt: np.ndarray, prob: np.ndarray, *, query_scores: np.ndarray | None = None,
@@ -134,6 +140,8 @@ class Diagnosis:
                 for g, p in b["match"].items():
                     counts["switched"] += int(last.get(g, p) != p)
                     last[g] = p
+                if t == 0 and speeds is not None:
+                    self._follow(name, pred[-1, rows, cols], gt[-1, rows, cols], b["match"], speeds)
                 for area in b["fp"].values():
                     self.fp_area[name][t][int(np.searchsorted(FP_AREA_EDGES_M2, area * self.cell_m2, "right"))] += 1
                 matched_preds = set(b["match"].values())
@@ -141,6 +149,20 @@ class Diagnosis:
                     self.scores[name]["matched" if p in matched_preds else "unmatched"].append(s)
                 if name == "far" and t == 0 and query_scores is not None:
                     self._update_queries(b["match"], query_scores, boxes, gt_boxes, gt_ids)
+
+    def _follow(self, name: str, pred: np.ndarray, gt: np.ndarray, match: dict[int, int],
+                speeds: dict[int, float]) -> None:  # fmt: skip
+        """The instances matched at t = 0 (match {gt id: pred id}) that are still in the range at the last frame
+        (pred, gt [H, W]): how well that same predicted id covers them there, which VPQ's id memory asks."""
+        for g, p in match.items():
+            truth = gt == g
+            if not truth.any():
+                continue
+            key = speed_bin(speeds.get(g))
+            mine = pred == p
+            self.gone[name][key] = self.gone[name].get(key, 0) + int(not mine.any())
+            iou = float((mine & truth).sum() / (mine | truth).sum())
+            self.followed[name].setdefault(key, []).append(iou)
 
     def _update_queries(self, match: dict[int, int], query_scores: np.ndarray, boxes: np.ndarray | None,
                         gt_boxes: np.ndarray | None, gt_ids: np.ndarray | None) -> None:  # fmt: skip
@@ -168,6 +190,10 @@ class Diagnosis:
                 str(t): {b: {"matched": m, "instances": n} for b, (m, n) in by.items() if n}
                 for t, by in enumerate(self.by_speed[name])
             }  # fmt: skip
+        out["followed_to_last_frame"] = {name: {
+            b: {"instances": len(v), "gone": self.gone[name][b], "iou_over_half": int(sum(x > 0.5 for x in v)),
+                "median_iou": float(np.median(v))}
+            for b in SPEED_BINS if (v := self.followed[name].get(b))} for name in self.crops}  # fmt: skip
         out["instance_scores"] = {name: {k: _histogram(v) for k, v in s.items()} for name, s in self.scores.items()}
         out["score_bins"] = np.linspace(0, 1, SCORE_BINS + 1).round(3).tolist()
         if self.query_scores["all"]:

@@ -89,11 +89,17 @@ def test_the_matched_share_is_split_by_each_instances_speed_at_t0():
     pred[1, 8, 11] = 0  # at t = 1 the 5 m/s car is missed, the entering one found
     d = Diagnosis(grid, frames=2)
     d.update(pred, gt, (pred > 0).astype(float), speeds={1: 0.0, 2: 5.0, 3: 13.0})
-    near = d.compute()["matched_by_present_speed"]["near"]
+    out = d.compute()
+    near = out["matched_by_present_speed"]["near"]
     assert near["0"] == {"<2": {"matched": 1, "instances": 1}, "2-10": {"matched": 1, "instances": 1},
                          "10-20": {"matched": 1, "instances": 1}}  # fmt: skip
     assert near["1"]["2-10"] == {"matched": 0, "instances": 1}
     assert near["1"]["entering"] == {"matched": 1, "instances": 1} and "<2" in near["1"]
+    # the ids matched at t = 0, followed to the last frame: car 2's is gone there, the others cover their cars
+    followed = out["followed_to_last_frame"]["near"]
+    assert followed["2-10"] == {"instances": 1, "gone": 1, "iou_over_half": 0, "median_iou": 0.0}
+    assert followed["10-20"] == {"instances": 1, "gone": 0, "iou_over_half": 1, "median_iou": 1.0}
+    assert "entering" not in followed  # car 4 was not there to match at t = 0
 
 
 def test_cli_diagnose_writes_json_and_picture(tmp_path, capsys):
@@ -140,7 +146,8 @@ def test_cli_diagnose_writes_json_and_picture(tmp_path, capsys):
         zero = result["outcomes"][r]["0"]
         assert zero["matched"] == zero["instances"] > 0
         assert sum(c["matched"] for c in result["matched_by_present_speed"][r]["0"].values()) == zero["matched"]
-    assert "matched by speed at t = 0" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "matched by speed at t = 0" in printed and "ids matched at t = 0 at t = " in printed
     with pytest.raises(SystemExit) as e:
         main(["diagnose", "--predictor", "static", "--data", str(data)])
     assert e.value.code == 2 and "--out" in capsys.readouterr().err

@@ -68,9 +68,11 @@ def diagnosis_picture(result: dict[str, Any], title: str = "") -> np.ndarray:
     head = np.full((22, 3 * SIZE[0], 3), 255, np.uint8)
     cv2.putText(head, title, (8, 16), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     third = [_by_speed(result, name) for name in ("near", "far")]
-    third.append(_text_panel("matched by speed at t = 0", [
-        "share of ground-truth instances matched", "(IoU > 0.5) per frame, by their ground",
-        "speed at t = 0; entering: not there", "at t = 0"]))  # fmt: skip
+    followed = result.get("followed_to_last_frame", {}).get("far", {})
+    rows = ["ids matched at t = 0, in the last", "frame (far): still IoU > 0.5 / gone"]
+    rows += [f"{b}{' m/s' * (b != 'entering')}: {100 * c['iou_over_half'] / c['instances']:.1f} % / "
+             f"{100 * c['gone'] / c['instances']:.1f} % of {c['instances']}" for b, c in followed.items()]  # fmt: skip
+    third.append(_text_panel("followed to the last frame", rows))
     return np.vstack([head, first_row, legend, np.hstack(second), np.hstack(third)])
 
 

@@ -241,15 +241,14 @@ def cmd_diagnose(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
     shares = {o: sum(far[t][o] for t in far) / max(sum(far[t]["instances"] for t in far), 1) for o in OUTCOMES}
     print(format_scores(name, {**result["scores"], "samples": result["samples"]}))
     print("far, all frames: " + ", ".join(f"{o.replace('_', ' ')} {100 * v:.1f} %" for o, v in shares.items()))
-    last = max(result["matched_by_present_speed"]["near"], key=int)
-    by_speed = result["matched_by_present_speed"]["near"][last]
-    print(f"near, t = {last}, matched by speed at t = 0: " + ", ".join(
-        f"{b}{' m/s' * (b != 'entering')} {100 * c['matched'] / c['instances']:.1f} % of {c['instances']}"
-        for b, c in by_speed.items()))  # fmt: skip
-    print(f"near, ids matched at t = 0 at t = {last}: " + ", ".join(
-        f"{b}{' m/s' * (b != 'entering')} median IoU {c['median_iou']:.2f} (gone "
-        f"{100 * c['gone'] / c['instances']:.1f} %)"
-        for b, c in result["followed_to_last_frame"]["near"].items()))  # fmt: skip
+    last = max(result["matched_by_present_speed"]["far"], key=int)
+    print(f"far, t = {last}, matched by speed at t = 0: " + ", ".join(
+        f"{b} m/s {100 * c['matched'] / c['instances']:.1f} % of {c['instances']}"
+        for b, c in result["matched_by_present_speed"]["far"][last].items()))  # fmt: skip
+    print(f"far, t = {last}, the ids matched at t = 0: " + ", ".join(
+        f"{b} m/s {100 * c['iou_over_half'] / c['instances']:.1f} % still IoU > 0.5, "
+        f"{100 * c['gone'] / c['instances']:.1f} % gone"
+        for b, c in result["followed_to_last_frame"]["far"].items()))  # fmt: skip
     if "preferred_threshold" in result:
         print(f"preferred mask threshold {result['preferred_threshold']:g} (used {result['threshold']:g})")
     print(f"wrote {out} and {out.with_suffix('.png')}")
@@ -384,9 +383,11 @@ def build_parser() -> tuple[ArgumentParser, dict[str, ArgumentParser]]:
     p.add_argument("--data", type=Path, required=True)
     p.add_argument("--split", choices=("train", "val", "test"), default="val")
     p.add_argument("--limit", type=positive_int, help="the first N samples of the split (default: all)")
-    p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:1, ...")
+    p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:1, ... (a checkpoint's)")
     p.add_argument("--out", type=Path, help="JSON to write, the PNG beside it (default for --checkpoint: "
                    "RUN/diagnosis_SPLIT.json)")  # fmt: skip
+    p.add_argument("--preset", choices=sorted(DATA_PRESETS), help="with --predictor on a nuScenes folder that is "
+                   "not an export: its grid, window and image size (default: small)")  # fmt: skip
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_diagnose)
 

@@ -12,11 +12,8 @@ Beside it: the false positives (predicted instances that match no ground truth) 
 foreground probability) of matched and unmatched predicted instances; for a model with a box branch (its
 instance q + 1 is query q, as FipTR's inference numbers them) the class scores of all queries and of the queries
 whose instance matched at t = 0, the matched queries' box centre error, and detection mAP; VPQ over a sweep of
-mask thresholds, with the one the split prefers; and the share of ground-truth instances matched in each frame by
-their ground speed at t = 0 (SPEED_EDGES_M_S; "entering": not there at t = 0), which tells a model that cannot
-carry fast cars far from one that fails everywhere, with, per speed, how well the id each instance matched at t = 0
-still covers it in the last frame (or whether that id is gone). `diagnose_predictor` does the same for a reference
-predictor.
+mask thresholds, with the one the split prefers; and which cars are lost, by their speed at t = 0
+(fiptr.diagnose_speed). `diagnose_predictor` does the same for a reference predictor.
 """
 
 from __future__ import annotations
@@ -28,28 +25,14 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from fiptr.diagnose_speed import SpeedBreakdown, present_speeds
 from fiptr.evaluate import RANGES_M, RangeMetrics
-from simdata.geometry import VX, VY
 
 OUTCOMES = ("matched", "merged", "fragmented", "poor_overlap", "under_threshold", "missed")
 FP_AREA_EDGES_M2 = (4.0, 16.0, 64.0)  # false positives binned < 4, 4-16, 16-64, >= 64 m² (a car is ~9 m²)
 SCORE_BINS = 10  # histograms over [0, 1]
 THRESHOLDS = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6)
 LOW_PROBABILITY = 0.1
-SPEED_EDGES_M_S = (2.0, 10.0, 20.0)  # ground speed at t = 0: still, urban, fast; 20 m/s is 40 m in 2 s
-SPEED_BINS = ("<2", "2-10", "10-20", ">=20", "entering")
-
-
-def speed_bin(speed_m_s: float | None) -> str:
-    """The SPEED_BINS label of a ground-truth instance's speed at t = 0 (None: it is not there at t = 0)."""
-    if speed_m_s is None:
-        return SPEED_BINS[-1]
-    return SPEED_BINS[int(np.searchsorted(SPEED_EDGES_M_S, speed_m_s, "right"))]
-
-
-def present_speeds(boxes: np.ndarray, ids: np.ndarray) -> dict[int, float]:
-    """{instance id: ground speed m/s} of the present boxes [N, 9] and their ids [N]."""
-    return {int(g): float(np.hypot(b[VX], b[VY])) for g, b in zip(ids.tolist(), boxes)}
 
 
 def frame_breakdown(pred: np.ndarray, gt: np.ndarray, prob: np.ndarray) -> dict[str, Any]:
@@ -111,37 +94,33 @@ class Diagnosis:
         self.scores: dict[str, dict[str, list[float]]] = {r: {"matched": [], "unmatched": []} for r in self.crops}
         self.query_scores: dict[str, list[float]] = {"all": [], "matched": []}
         self.centre_errors_m: list[float] = []
-        # range -> frame -> speed bin -> [matched, instances]
-        self.by_speed = {r: [{b: [0, 0] for b in SPEED_BINS} for _ in range(frames)] for r in self.crops}
-        # range -> speed bin -> the last frame's IoU of each instance matched at t = 0 with that same predicted id
-        # (0 when the id is gone), and how many of those ids are gone
-        self.followed: dict[str, dict[str, list[float]]] = {r: {} for r in self.crops}
-        self.gone: dict[str, dict[str, int]] = {r: {} for r in self.crops}
+        self.by_speed = SpeedBreakdown(list(self.crops), frames)
         self.samples = 0
 
-    def update(self, pred: np.ndarray, gt: np.ndarray, prob: np.ndarray, *, query_scores: np.ndarray | None = None,
-               boxes: np.ndarray | None = None, gt_boxes: np.ndarray | None = None,
-               gt_ids: np.ndarray | None = None, speeds: dict[int, float] | None = None) -> None:  # fmt: skip
-        """One sample: pred, gt [T, H, W] ids, prob [T, H, W]; for a model with a box branch also the class scores
-        of its queries [Q], their decoded boxes [Q, 9], and the ground truth's boxes [G, 9] with their ids [G];
-        `speeds` {gt id: ground speed at t = 0} (`present_speeds`) for the breakdown by speed."""
+    def update(self, pred: np.ndarray, gt: np.ndarray, prob: np.ndarray, *, gt_boxes: np.ndarray | None = None,
+               gt_ids: np.ndarray | None = None, query_scores: np.ndarray | None = None,
+               boxes: np.ndarray | None = None) -> None:  # fmt: skip
+        """One sample: pred, gt [T, H, W] ids, prob [T, H, W]; the ground truth's present boxes [G, 9] and their ids
+        [G] (for the breakdown by speed, and the box centre error); for a model with a box branch also the class
+        scores of its queries [Q] and their decoded boxes [Q, 9]."""
         self.samples += 1
+        speeds = present_speeds(gt_boxes, gt_ids) if gt_boxes is not None and gt_ids is not None else None
         for name, (rows, cols) in self.crops.items():
             last: dict[int, int] = {}  # gt id -> the pred id it last matched (VPQ's id memory)
             for t in range(self.frames):
                 b = frame_breakdown(pred[t, rows, cols], gt[t, rows, cols], prob[t, rows, cols])
                 counts = self.counts[name][t]
-                for g, o in b["outcome"].items():
+                for o in b["outcome"].values():
                     counts[o] += 1
-                    if speeds is not None:
-                        cell = self.by_speed[name][t][speed_bin(speeds.get(g))]
-                        cell[0] += o == "matched"
-                        cell[1] += 1
                 for g, p in b["match"].items():
                     counts["switched"] += int(last.get(g, p) != p)
                     last[g] = p
-                if t == 0 and speeds is not None:
-                    self._follow(name, pred[-1, rows, cols], gt[-1, rows, cols], b["match"], speeds)
+                if speeds is not None:
+                    self.by_speed.update_frame(name, t, b["outcome"], speeds)
+                    if t == 0:
+                        in_range = np.zeros(gt.shape[1:], bool)
+                        in_range[rows, cols] = True
+                        self.by_speed.follow(name, b["match"], pred[-1], gt[-1], in_range, speeds)
                 for area in b["fp"].values():
                     self.fp_area[name][t][int(np.searchsorted(FP_AREA_EDGES_M2, area * self.cell_m2, "right"))] += 1
                 matched_preds = set(b["match"].values())
@@ -149,20 +128,6 @@ class Diagnosis:
                     self.scores[name]["matched" if p in matched_preds else "unmatched"].append(s)
                 if name == "far" and t == 0 and query_scores is not None:
                     self._update_queries(b["match"], query_scores, boxes, gt_boxes, gt_ids)
-
-    def _follow(self, name: str, pred: np.ndarray, gt: np.ndarray, match: dict[int, int],
-                speeds: dict[int, float]) -> None:  # fmt: skip
-        """The instances matched at t = 0 (match {gt id: pred id}) that are still in the range at the last frame
-        (pred, gt [H, W]): how well that same predicted id covers them there, which VPQ's id memory asks."""
-        for g, p in match.items():
-            truth = gt == g
-            if not truth.any():
-                continue
-            key = speed_bin(speeds.get(g))
-            mine = pred == p
-            self.gone[name][key] = self.gone[name].get(key, 0) + int(not mine.any())
-            iou = float((mine & truth).sum() / (mine | truth).sum())
-            self.followed[name].setdefault(key, []).append(iou)
 
     def _update_queries(self, match: dict[int, int], query_scores: np.ndarray, boxes: np.ndarray | None,
                         gt_boxes: np.ndarray | None, gt_ids: np.ndarray | None) -> None:  # fmt: skip
@@ -176,8 +141,7 @@ class Diagnosis:
                     self.centre_errors_m.append(float(np.linalg.norm(boxes[q, :2] - gt_boxes[k[0], :2])))
 
     def compute(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"samples": self.samples, "outcomes": {}, "false_positives_by_area_m2": {},
-                               "matched_by_present_speed": {}}  # fmt: skip
+        out: dict[str, Any] = {"samples": self.samples, "outcomes": {}, "false_positives_by_area_m2": {}}
         edges = ("<" + str(FP_AREA_EDGES_M2[0]),) + tuple(
             f"{a:g}-{b:g}" for a, b in zip(FP_AREA_EDGES_M2, FP_AREA_EDGES_M2[1:])
         ) + (f">={FP_AREA_EDGES_M2[-1]:g}",)  # fmt: skip
@@ -186,14 +150,7 @@ class Diagnosis:
                                      for t, c in enumerate(self.counts[name])}  # fmt: skip
             out["false_positives_by_area_m2"][name] = {str(t): dict(zip(edges, bins))
                                                        for t, bins in enumerate(self.fp_area[name])}  # fmt: skip
-            out["matched_by_present_speed"][name] = {
-                str(t): {b: {"matched": m, "instances": n} for b, (m, n) in by.items() if n}
-                for t, by in enumerate(self.by_speed[name])
-            }  # fmt: skip
-        out["followed_to_last_frame"] = {name: {
-            b: {"instances": len(v), "gone": self.gone[name][b], "iou_over_half": int(sum(x > 0.5 for x in v)),
-                "median_iou": float(np.median(v))}
-            for b in SPEED_BINS if (v := self.followed[name].get(b))} for name in self.crops}  # fmt: skip
+        out.update(self.by_speed.compute())
         out["instance_scores"] = {name: {k: _histogram(v) for k, v in s.items()} for name, s in self.scores.items()}
         out["score_bins"] = np.linspace(0, 1, SCORE_BINS + 1).round(3).tolist()
         if self.query_scores["all"]:
@@ -246,17 +203,11 @@ def diagnose_model(model: Any, dataset: Any, *, threshold: float, device: str = 
                 truth = {"boxes": batch["boxes"][b].cpu().numpy(), "labels": batch["labels"][b].cpu().numpy()}
                 detection.update({k: det[k].cpu().numpy() for k in ("boxes", "scores", "labels")}, truth)
         for b in range(len(gt)):
-            extras = {}
-            if has_boxes:
-                extras = {"query_scores": scores[b], "boxes": boxes[b], "gt_boxes": batch["boxes"][b].cpu().numpy(),
-                          "gt_ids": batch["instance_ids"][b].cpu().numpy()}  # fmt: skip
-            speeds = present_speeds(batch["boxes"][b].cpu().numpy(), batch["instance_ids"][b].cpu().numpy())
-            diagnosis.update(pred[b], gt[b], prob[b], speeds=speeds, **extras)
-    if diagnosis is None:
-        raise ValueError("nothing to diagnose: the split has no samples")
-    result = diagnosis.compute()
+            extras = {"query_scores": scores[b], "boxes": boxes[b]} if has_boxes else {}
+            diagnosis.update(pred[b], gt[b], prob[b], gt_boxes=batch["boxes"][b].cpu().numpy(),
+                             gt_ids=batch["instance_ids"][b].cpu().numpy(), **extras)  # fmt: skip
     swept = {th: m.compute() for th, m in sweep.items()}
-    result["scores"] = {k: v for k, v in swept[threshold].items() if k != "samples"}
+    result = _finish(diagnosis, swept[threshold])
     if model.thresholded:  # a post-processed model (the dense baseline) has no mask threshold to sweep
         result["threshold"] = threshold
         result["threshold_sweep"] = {f"{th:g}": {k: v for k, v in m.items() if k != "per_frame"}
@@ -280,10 +231,13 @@ def diagnose_predictor(predict: Callable[[dict[str, Any]], np.ndarray], dataset:
         pred = predict(sample)
         metrics.update(pred[None], gt[None])
         diagnosis = diagnosis or Diagnosis(dataset.grid, gt.shape[0])
-        speeds = present_speeds(np.asarray(sample["boxes"]), np.asarray(sample["instance_ids"]))
-        diagnosis.update(pred, gt, (pred > 0).astype(np.float64), speeds=speeds)
+        diagnosis.update(pred, gt, (pred > 0).astype(np.float64), gt_boxes=np.asarray(sample["boxes"]),
+                         gt_ids=np.asarray(sample["instance_ids"]))  # fmt: skip
+    return _finish(diagnosis, metrics.compute())
+
+
+def _finish(diagnosis: Diagnosis | None, scores: dict[str, Any]) -> dict[str, Any]:
+    """The diagnosis's result with the split's scores (RangeMetrics.compute) beside it."""
     if diagnosis is None:
         raise ValueError("nothing to diagnose: the split has no samples")
-    result = diagnosis.compute()
-    result["scores"] = {k: v for k, v in metrics.compute().items() if k != "samples"}
-    return result
+    return {**diagnosis.compute(), "scores": {k: v for k, v in scores.items() if k != "samples"}}

@@ -10,7 +10,8 @@ import cv2
 import numpy as np
 
 from fiptr.charts import FONT, SERIES, SIZE, lines, panel, stacked_bars
-from fiptr.diagnose import OUTCOMES, SPEED_BINS
+from fiptr.diagnose import OUTCOMES
+from fiptr.diagnose_speed import SPEED_BINS
 
 COLOURS = {  # RGB; matched green, the failures warm to cold
     "matched": (44, 160, 44), "merged": (214, 39, 40), "fragmented": (255, 127, 14),
@@ -19,7 +20,7 @@ COLOURS = {  # RGB; matched green, the failures warm to cold
 
 
 def diagnosis_picture(result: dict[str, Any], title: str = "") -> np.ndarray:
-    """[H, W, 3] RGB: two rows of panels and a legend ("sw" under a bar: the matches under a switched id)."""
+    """[H, W, 3] RGB: three rows of panels and a legend ("sw" under a bar: the matches under a switched id)."""
     panels = []
     for name in ("near", "far"):
         per_t = result["outcomes"][name]
@@ -69,26 +70,24 @@ def diagnosis_picture(result: dict[str, Any], title: str = "") -> np.ndarray:
     cv2.putText(head, title, (8, 16), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     third = [_by_speed(result, name) for name in ("near", "far")]
     followed = result.get("followed_to_last_frame", {}).get("far", {})
-    rows = ["ids matched at t = 0, in the last", "frame (far): still IoU > 0.5 / gone"]
-    rows += [f"{b}{' m/s' * (b != 'entering')}: {100 * c['iou_over_half'] / c['instances']:.1f} % / "
-             f"{100 * c['gone'] / c['instances']:.1f} % of {c['instances']}" for b, c in followed.items()]  # fmt: skip
+    rows = ["ids matched at t = 0, in the last frame", "(far): IoU > 0.5 / gone from the grid"]
+    rows += [f"{b} m/s: {100 * c['iou_over_half'] / c['instances']:.1f} % / {100 * c['gone'] / c['instances']:.1f} %"
+             f" of {c['instances']}" for b, c in followed.items()]  # fmt: skip
     third.append(_text_panel("followed to the last frame", rows))
     return np.vstack([head, first_row, legend, np.hstack(second), np.hstack(third)])
 
 
 def _by_speed(result: dict[str, Any], name: str) -> np.ndarray:
-    per_t = result.get("matched_by_present_speed", {}).get(name, {})
+    """The matched share per frame, a line per speed bin; every bin of either range gets a line (empty when the
+    range has none), so that a bin has one colour in both panels."""
+    by_range = result.get("matched_by_present_speed", {})
+    per_t = by_range.get(name, {})
     frames = sorted(per_t, key=int)
-    bins = [b for b in SPEED_BINS if any(b in per_t[t] for t in frames)]
-    series = {
-        f"{b}{' m/s' * (b != 'entering')}": (
-            [float(t) for t in frames if b in per_t[t]],
-            [100 * per_t[t][b]["matched"] / per_t[t][b]["instances"] for t in frames if b in per_t[t]],
-        )
-        for b in bins
-    }
-    return lines(f"matched (%), {name}, by speed at t = 0", series, 100.0,
-                 ticks=[float(t) for t in frames])  # fmt: skip
+    bins = [b for b in SPEED_BINS if any(b in by_t for by in by_range.values() for by_t in by.values())]
+    series = {f"{b} m/s": ([float(t) for t in frames if b in per_t[t]],
+                           [100 * per_t[t][b]["matched"] / per_t[t][b]["instances"] for t in frames if b in per_t[t]])
+              for b in bins}  # fmt: skip
+    return lines(f"matched (%), {name}, by speed at t = 0", series, 100.0, ticks=[float(t) for t in frames])
 
 
 def _text_panel(title: str, rows: list[str]) -> np.ndarray:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from fiptr.cli import main
-from fiptr.diagnose import Diagnosis, frame_breakdown, present_speeds, speed_bin
+from fiptr.diagnose import Diagnosis, frame_breakdown
 from simdata.geometry import BEVGrid
 
 
@@ -75,33 +75,6 @@ def test_diagnosis_counts_id_switches_false_positive_areas_and_query_centres():
     assert out["centre_error_m"]["median"] == pytest.approx(5.0)
 
 
-def test_the_matched_share_is_split_by_each_instances_speed_at_t0():
-    assert [speed_bin(v) for v in (None, 0.0, 1.99, 2.0, 9.9, 10.0, 19.9, 20.0, 35.0)] == [
-        "entering", "<2", "<2", "2-10", "2-10", "10-20", "10-20", ">=20", ">=20"]  # fmt: skip
-    boxes = np.zeros((3, 9))
-    boxes[:, 7:] = [[0.0, 0.0], [3.0, 4.0], [-12.0, 5.0]]  # still, 5 m/s, 13 m/s
-    assert present_speeds(boxes, np.array([1, 2, 3])) == {1: 0.0, 2: 5.0, 3: 13.0}
-    grid = BEVGrid(-50.0, 50.0, -50.0, 50.0, 5.0)  # 20 x 20 cells; near = rows/cols 7..12
-    gt = np.zeros((2, 20, 20), np.int64)
-    gt[:, 8, 8], gt[:, 8, 11], gt[:, 11, 8] = 1, 2, 3  # three cars in the near range
-    gt[1, 11, 11] = 4  # a fourth enters at t = 1
-    pred = gt.copy()
-    pred[1, 8, 11] = 0  # at t = 1 the 5 m/s car is missed, the entering one found
-    d = Diagnosis(grid, frames=2)
-    d.update(pred, gt, (pred > 0).astype(float), speeds={1: 0.0, 2: 5.0, 3: 13.0})
-    out = d.compute()
-    near = out["matched_by_present_speed"]["near"]
-    assert near["0"] == {"<2": {"matched": 1, "instances": 1}, "2-10": {"matched": 1, "instances": 1},
-                         "10-20": {"matched": 1, "instances": 1}}  # fmt: skip
-    assert near["1"]["2-10"] == {"matched": 0, "instances": 1}
-    assert near["1"]["entering"] == {"matched": 1, "instances": 1} and "<2" in near["1"]
-    # the ids matched at t = 0, followed to the last frame: car 2's is gone there, the others cover their cars
-    followed = out["followed_to_last_frame"]["near"]
-    assert followed["2-10"] == {"instances": 1, "gone": 1, "iou_over_half": 0, "median_iou": 0.0}
-    assert followed["10-20"] == {"instances": 1, "gone": 0, "iou_over_half": 1, "median_iou": 1.0}
-    assert "entering" not in followed  # car 4 was not there to match at t = 0
-
-
 def test_cli_diagnose_writes_json_and_picture(tmp_path, capsys):
     from simdata.config import DATA_PRESETS
     from simdata.generate import generate_dataset
@@ -147,7 +120,10 @@ def test_cli_diagnose_writes_json_and_picture(tmp_path, capsys):
         assert zero["matched"] == zero["instances"] > 0
         assert sum(c["matched"] for c in result["matched_by_present_speed"][r]["0"].values()) == zero["matched"]
     printed = capsys.readouterr().out
-    assert "matched by speed at t = 0" in printed and "ids matched at t = 0 at t = " in printed
+    assert "matched by speed at t = 0" in printed and "the ids matched at t = 0" in printed
+    matched0 = sum(c["matched"] for c in result["matched_by_present_speed"]["far"]["0"].values())
+    followed = result["followed_to_last_frame"]["far"].values()
+    assert 0 < sum(c["instances"] for c in followed) <= matched0 and all(c["gone"] == 0 for c in followed)
     with pytest.raises(SystemExit) as e:
         main(["diagnose", "--predictor", "static", "--data", str(data)])
     assert e.value.code == 2 and "--out" in capsys.readouterr().err

@@ -1,12 +1,14 @@
 """Running a suite: every entry trained (a child `fiptr train --config` per run, so each run's peak memory is its
 own) and scored on the test split, one record per run, the reports rewritten after each.
 
-DIR/runs/ENTRY/seedK/ holds a run (run.json, train.log, metrics.jsonl, checkpoint.pt) and, once scored,
-record.json; the suite skips runs that have a record and resumes a run that has only a checkpoint, so a killed
-suite continues where it stopped. The reports are rebuilt from every record on disk, so two processes may run
-parts of one suite (`only`, `first_seed`). A run that some suite beside DIR (a folder of DIR's parent) has already
-finished with the same config, seed, dataset and device (the default model is an entry of every ablation suite)
-is not trained again: its record is copied, with `reused_from` naming it.
+DIR/runs/ENTRY/seedK/ holds a run (run.json, train.log, metrics.jsonl, checkpoint.pt) and, once scored, record.json;
+the suite skips runs that have a record and resumes a run that has only a checkpoint, so a killed suite continues
+where it stopped. It refuses to start beside a record that this code would not reproduce (an older model revision,
+another dataset), which it would otherwise skip as finished and report as if comparable. The reports are rebuilt
+from every record on disk, so two processes may run parts of one suite (`only`, `first_seed`). A run that some suite
+beside DIR (a folder of DIR's parent) has already finished with the same config, seed, dataset and device (the
+default model is an entry of every ablation suite) is not trained again: its record is copied, with `reused_from`
+naming it.
 """
 
 from __future__ import annotations
@@ -73,6 +75,9 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
     steps = steps or suite.steps
     digest = dataset_digest(read_manifest(data)) if data is not None and not report_only else None
     jobs = [(e, k) for e in suite.entries for k in (range(first_seed, seeds) if e.trained else [None])]
+    if not report_only:
+        assert digest is not None
+        refuse_stale_runs(out, [(e, k) for e, k in jobs if not only or e.name in only], digest)
     bar = tqdm(jobs, desc=f"bench {suite.name}", unit="run", disable=not progress, dynamic_ncols=True)
     for entry, seed in bar:
         folder = run_dir(out, entry, seed)
@@ -103,6 +108,38 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
     if on_record is not None and (pictures or report_only):
         on_record(f"bench {suite.name} ({preset}): " + ("reports" if report_only else "qualitative pictures"))
     return records
+
+
+def stale_runs(out: Path, jobs: list[tuple[Entry, int | None]], digest: str) -> list[str]:
+    """The finished runs among `jobs` (entry, seed) that this code would not reproduce, each as 'FOLDER (why)': a
+    trained run of another model revision (a record without one predates revision 2), or any run scored on a
+    dataset of another digest than `digest` (records that predate digests are taken as they are)."""
+    from fiptr.model import MODEL_REVISION
+
+    found = []
+    for entry, seed in jobs:
+        path = run_dir(out, entry, seed) / RECORD
+        if not path.exists():
+            continue
+        record, name = load_record(path), path.parent.relative_to(out).as_posix()
+        revision = record.get("model_revision", 1)
+        if entry.trained and revision != MODEL_REVISION:
+            found.append(f"{name} (model revision {revision}; this code trains revision {MODEL_REVISION})")
+        elif record.get("data_digest", digest) != digest:
+            found.append(f"{name} (dataset {record['data_digest'][:12]}; --data is {digest[:12]})")
+    return found
+
+
+def refuse_stale_runs(out: Path, jobs: list[tuple[Entry, int | None]], digest: str) -> None:
+    """Before anything trains: a stale run would be skipped as finished and reported beside the new ones."""
+    stale = stale_runs(out, jobs, digest)
+    if stale:
+        raise ValueError(
+            f"{out}: {len(stale)} finished run(s) that this code and dataset would not reproduce, which the suite "
+            f"would skip and report beside new ones: {'; '.join(stale)}. Delete those run folders to retrain them "
+            "(`git rm -r` where committed: the history keeps them), or pass --report to rebuild the reports from "
+            "the runs as they are"
+        )
 
 
 def suite_dataset(out: Path, data: Path | None, preset: str, *, progress: bool, report_only: bool) -> Path | None:

@@ -4,6 +4,7 @@ without redoing finished runs."""
 import itertools
 import json
 import math
+import shutil
 
 import pytest
 
@@ -193,6 +194,33 @@ def test_first_seed_leaves_the_earlier_seeds_to_another_process(data, tmp_path):
     with pytest.raises(ValueError, match="--first-seed 3: expected 0 to 2"):
         run_suite(suite, preset="tiny", out=tmp_path / "new", seeds=3, first_seed=3, progress=False)
     assert not (tmp_path / "new").exists()  # refused before any folder or dataset is made
+
+
+def test_a_suite_refuses_to_start_beside_a_run_this_code_would_not_reproduce(data, tmp_path, monkeypatch):
+    """A record of an older model revision or of another dataset would be skipped as finished and reported beside
+    the new runs: the suite names it and trains nothing, unless it is outside what the command runs."""
+    suite = Suite("mini", "two entries", (Entry("static", reference="static"), Entry("fiptr", track="oracle-bev")))
+    out = tmp_path / "mini"
+    first = run_suite(suite, preset="tiny", out=out, data=data, steps=2, progress=False)
+    static, seed0 = out / "runs" / "static" / "record.json", out / "runs" / "fiptr" / "seed0" / "record.json"
+    write_json_atomic(seed0, {k: v for k, v in first[1].items() if k != "model_revision"})  # predates revision 2
+    monkeypatch.setattr(runner, "train_and_score", lambda *a, **k: pytest.fail("trained beside a stale run"))
+    why = rf"runs/fiptr/seed0 \(model revision 1; this code trains revision {MODEL_REVISION}\)"
+    with pytest.raises(ValueError, match=rf"mini: 1 finished run\(s\) .*: {why}\. Delete .*git rm -r"):
+        run_suite(suite, preset="tiny", out=out, data=data, steps=2, seeds=2, progress=False)
+    assert not (out / "runs" / "fiptr" / "seed1").exists()  # refused before the first new run
+    write_json_atomic(static, {**first[0], "data_digest": "f" * 64})
+    with pytest.raises(ValueError, match=rf"2 finished run\(s\) .*: runs/static \(dataset ffffffffffff; --data is "
+                                         rf"{dataset_digest(read_manifest(data))[:12]}\); {why}"):  # fmt: skip
+        run_suite(suite, preset="tiny", out=out, data=data, steps=2, progress=False)
+    assert len(run_suite(suite, preset="tiny", out=out, progress=False, report_only=True)) == 2  # as they are
+    monkeypatch.undo()
+    write_json_atomic(static, first[0])
+    records = run_suite(suite, preset="tiny", out=out, data=data, steps=2, seeds=2, first_seed=1, progress=False)
+    assert [r["seed"] for r in records] == [None, 0, 1]  # seed 0 was not the command's: seed 1 trained beside it
+    shutil.rmtree(seed0.parent)  # what the message asks for: seed 0 is retrained
+    again = run_suite(suite, preset="tiny", out=out, data=data, steps=2, progress=False)[1]
+    assert again["model_revision"] == MODEL_REVISION and not again["resumed"]
 
 
 def test_bench_flags_are_checked(tmp_path, capsys):

@@ -5,8 +5,8 @@ seed on either side no verdict is given. A reference predictor (static, constant
 score is exact, and the other side is tested against it (a one-sample t-test). Beside the paper's claims, the
 questions this benchmark asks beyond it (BEYOND).
 
-    python -m benchmarks.claims --preset small            # writes results/small-claims/RESULTS.md
-    python -m benchmarks.claims --preset small --check    # writes nothing; exit 1 if that file is stale
+    python -m benchmarks.claims --preset small            # writes results/small-claims/RESULTS.md, ABLATIONS.md
+    python -m benchmarks.claims --preset small --check    # writes nothing; exit 1 if either file is stale
 """
 
 from __future__ import annotations
@@ -220,12 +220,19 @@ def claims_path(results: Path, preset: str) -> Path:
 
 
 def write_claims(results: Path, preset: str, *, check: bool = False) -> bool:
-    """Rewrite the claims report where it is stale; with `check`, write nothing. True if it was (or is) stale."""
-    path, text = claims_path(results, preset), claims_report(results, preset)
-    stale = not path.is_file() or path.read_text() != text
-    if stale and not check:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(path, text)
+    """Rewrite the claims report and the ablations' table beside it (benchmarks.ablation_table) where stale; with
+    `check`, write nothing. True if either was (or is) stale."""
+    from benchmarks.ablation_table import ablation_report, ablations_path
+
+    stale = False
+    for path, text in ((claims_path(results, preset), claims_report(results, preset)),
+                       (ablations_path(results, preset), ablation_report(results, preset))):  # fmt: skip
+        if path.is_file() and path.read_text() == text:
+            continue
+        stale = True
+        if not check:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_text_atomic(path, text)
     return stale
 
 
@@ -241,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     stale = write_claims(args.results, args.preset, check=args.check)
     if args.check and stale:
-        print(f"{claims_path(args.results, args.preset)} is stale: run python -m benchmarks.claims --preset "
+        print(f"{claims_path(args.results, args.preset).parent} is stale: run python -m benchmarks.claims --preset "
               f"{args.preset}", file=sys.stderr)  # fmt: skip
         return 1
     print(claims_path(args.results, args.preset).read_text() if not args.check else "up to date")

@@ -35,10 +35,11 @@ def git_commit(out: Path, message: str) -> None:
 
 
 def refresh_results_page(out: Path) -> list[Path]:
-    """Where the suite folder is ROOT/results/PRESET-SUITE of a tree with ROOT/docs/results.md, the preset's claims
-    report (benchmarks.claims) and that page's regions rewritten from the reports (benchmarks.results_doc), so a
-    suite's commit never leaves them, which the tests hold to the records, stale; [] elsewhere, or with a warning
-    where the page cannot be rendered."""
+    """Where the suite folder is ROOT/results/PRESET-SUITE of a tree with ROOT/docs/results.md, the preset's
+    claims report and ablations' table (benchmarks.claims) and that page's regions rewritten from the reports
+    (benchmarks.results_doc), so a suite's commit never leaves them, which the tests hold to the records, stale;
+    [] elsewhere, or with a warning where the page cannot be rendered."""
+    from benchmarks.ablation_table import ablations_path
     from benchmarks.claims import claims_path, write_claims
     from benchmarks.results_doc import doc_for, update
     from simdata.config import DATA_PRESETS
@@ -48,7 +49,7 @@ def refresh_results_page(out: Path) -> list[Path]:
     if results.name != "results" or not doc.is_file():
         return []
     preset = out.resolve().name.split("-")[0]
-    claims = [claims_path(results, preset)] if preset in DATA_PRESETS else []
+    claims = [claims_path(results, preset), ablations_path(results, preset)] if preset in DATA_PRESETS else []
     try:
         if claims:
             write_claims(results, preset)

@@ -2,7 +2,8 @@
 
 Each region between a line `<!-- results: SUITE_DIR -->` and a line `<!-- /results -->` is replaced by the table of
 results/SUITE_DIR/RESULTS.md: its first run of lines that start with `|`, and its "Not retrained..." note if it has
-one. Everything outside the regions stays as it is, byte for byte.
+one. A region may name another report of that folder instead: `<!-- results: small-claims/ABLATIONS.md -->`.
+Everything outside the regions stays as it is, byte for byte.
 
     python -m benchmarks.results_doc            # rewrite the stale regions
     python -m benchmarks.results_doc --check    # write nothing; exit 1 naming the stale regions (the tests run this)
@@ -64,7 +65,9 @@ def render(doc: str, results_root: Path) -> tuple[str, list[str]]:
         )
         if end == len(lines) or lines[end].strip() != END:
             raise ValueError(f"the region of {suite} has no {END} line before the next region or the end")
-        report = results_root / suite / "RESULTS.md"
+        report = results_root / suite if suite.endswith(".md") else results_root / suite / "RESULTS.md"
+        if not report.resolve().is_relative_to(results_root.resolve()):
+            raise ValueError(f"the region of {suite} names a report outside {results_root}")
         try:
             table = table_of(report.read_text())
         except (OSError, ValueError) as e:

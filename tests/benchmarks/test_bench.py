@@ -350,7 +350,8 @@ def test_git_commit_of_a_suite_in_results_rewrites_the_claims_report_and_results
     assert page.read_text() == ("intro\n<!-- results: small-main -->\n\n| entry | VPQ |\n|---|---|\n| fiptr | 1.0 |\n"
                                 "\n<!-- /results -->\nend\n")  # fmt: skip
     files = subprocess.run(["git", "-C", str(tmp_path), "ls-files"], capture_output=True, text=True).stdout.split()
-    assert files == ["docs/results.md", "results/small-claims/RESULTS.md", "results/small-main/RESULTS.md"]
+    assert files == ["docs/results.md", "results/small-claims/ABLATIONS.md", "results/small-claims/RESULTS.md",
+                     "results/small-main/RESULTS.md"]  # fmt: skip
     claims = (tmp_path / "results" / "small-claims" / "RESULTS.md").read_text()
     assert "| – | – | not run (fiptr-oracle-bev and dense-oracle-bev) |" in claims
     status = subprocess.run(["git", "-C", str(tmp_path), "status", "--porcelain"], capture_output=True, text=True)

@@ -61,6 +61,19 @@ def test_a_region_without_its_end_or_report_is_an_error_naming_it(tmp_path, caps
     assert e.value.code == 2 and "y/RESULTS.md" in capsys.readouterr().err
 
 
+def test_a_region_may_name_another_report_of_a_folder_but_none_outside_the_results(tmp_path):
+    doc, results = folder(tmp_path, "")
+    (results / "x" / "OTHER.md").write_text("# Other\n\n| a | b |\n|---|---|\n| 1 | 2 |\n")
+    doc.write_text("<!-- results: x/OTHER.md -->\n<!-- /results -->\n")
+    assert update(doc, results) == ["x/OTHER.md"]
+    assert doc.read_text() == "<!-- results: x/OTHER.md -->\n\n| a | b |\n|---|---|\n| 1 | 2 |\n\n<!-- /results -->\n"
+    (tmp_path / "secret.md").write_text("| stolen |\n")
+    doc.write_text("<!-- results: ../secret.md -->\n<!-- /results -->\n")
+    with pytest.raises(ValueError, match=r"the region of \.\./secret\.md names a report outside"):
+        update(doc, results)
+    assert "stolen" not in doc.read_text()
+
+
 def test_the_repositorys_results_page_matches_the_committed_reports():
     assert "<!-- results: small-main -->" in DOC.read_text()
     assert update(DOC, RESULTS, check=True) == [], "run: python -m benchmarks.results_doc"

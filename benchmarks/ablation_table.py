@@ -26,6 +26,10 @@ ROWS: tuple[tuple[str, Suite, str, str], ...] = (
     ("6 branches", BRANCHES, "without-box-branch", "without the box branch"),
     ("6 branches", BRANCHES, "without-mask-branch", "without the mask branch"),
 )
+# the default model under its name in each suite: a row's difference is against its own suite's runs of it (the
+# same runs, copied, once the suites are complete; until then of the same revision and budget as the row)
+DEFAULTS = {PREDICTOR.name: "fada", SHARED.name: "none-shared", MATCHING.name: "multi-frame-mask",
+            BRANCHES.name: "box-and-mask-branch"}  # fmt: skip
 VPQ = ("vpq_near", "vpq_far")
 # the paper's detection numbers for the default model are Table 6's "box and mask branch" row
 DEFAULT_PAPER = {k: v for k, v in next(e for e in BRANCHES.entries if e.name == "box-and-mask-branch").paper.items()
@@ -56,17 +60,18 @@ def _has_box_branch(config: dict) -> bool:
 
 def ablation_lines(results: Path, preset: str) -> list[str]:
     """The table's lines: per row the seeds, budget, mean ± std of IoU / VPQ near and far, mAP and mAVE, and VPQ
-    near / far minus the default model's with the verdict's mark (benchmarks.claims.MARKS) of Welch's test."""
+    near / far minus the default model's in the row's suite (DEFAULTS), marked with Welch's verdict (MARKS)."""
     from benchmarks.claims import MARKS, _budget, entry_records, suite_entry, verdict
 
     head = ("| table | entry | seeds | training steps (model revision) | IoU near | IoU far | VPQ near | VPQ far | "
             "mAP | mAVE m/s | VPQ near / far minus FipTR | paper VPQ near / far (nuScenes) |")  # fmt: skip
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
-    values = {entry: [table_values(r) for r in entry_records(results, preset, suite, entry)]
-              for _, suite, entry, _ in ROWS}  # fmt: skip
-    default = values[ROWS[0][2]]
+
+    def values(suite: Suite, entry: str) -> list[dict[str, float]]:
+        return [table_values(r) for r in entry_records(results, preset, suite, entry)]
+
     for table, suite, entry, text in ROWS:
-        runs = values[entry]
+        runs, default = values(suite, entry), values(suite, DEFAULTS[suite.name])
         paper = _paper({**DEFAULT_PAPER, **suite_entry(suite, entry).paper} if entry == ROWS[0][2] else
                        suite_entry(suite, entry).paper)  # fmt: skip
         if not runs:
@@ -77,7 +82,7 @@ def ablation_lines(results: Path, preset: str) -> list[str]:
         column = {k: [v[k] for v in runs if k in v] for k in (*METRIC_KEYS, *detection)}
         column.setdefault("map", []), column.setdefault("mave", [])
         cells = [_cell(column[k]) for k in METRIC_KEYS] + [_cell(column["map"]), _cell(column["mave"], 2)]
-        if entry == ROWS[0][2] or not default:
+        if entry == DEFAULTS[suite.name] or not default:
             delta = "–"
         else:
             delta = " / ".join(
@@ -96,8 +101,9 @@ def ablation_report(results: Path, preset: str) -> str:
     return "\n".join([
         f"# The oracle-bev ablations on `{preset}` (paper Tables 2, 4, 5, 6)", "",
         "From the predictor, shared, matching and branches suites' records (`python -m benchmarks.claims`); test "
-        "split, mean ± std over seeds, percent (mAVE in m/s). The FipTR row is the default model, an entry of "
-        f"every one of these suites; the differences are each row's mean minus its, ↑ ahead and ↓ behind at "
+        "split, mean ± std over seeds, percent (mAVE in m/s). The FipTR row is the default model (the predictor "
+        "suite's runs of it), an entry of every one of these suites; the differences are each row's mean minus "
+        "that of the default model's runs in the row's own suite, ↑ ahead and ↓ behind at "
         f"{ALPHA:.0%} (Welch's t-test over seeds), unmarked not separable from noise, ? one seed.", "",
         *ablation_lines(results, preset),
     ]) + "\n"  # fmt: skip

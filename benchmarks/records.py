@@ -88,14 +88,19 @@ def finished_records(out: Path, suite: Suite) -> list[RunRecord]:
     return [refreshed(entry, path, root=out.parent) for entry in suite.entries for path in record_paths(out, entry)]
 
 
+SAME_RUN = ("config", "model_revision", "data_digest", "device")  # a record's identity: what its run trained
+
+
 def refreshed(entry: Entry, path: Path, *, root: Path) -> RunRecord:
-    """The record at `path`; a copy is first brought up to date with its source (rescored since, say)."""
+    """The record at `path`; a copy is first brought up to date with its source (rescored since, say), while the
+    source is still the run it copied (retrained since, it is another run: the copy stays as it is)."""
     from simdata.storage import write_json_atomic
 
     record = load_record(path)
     source = root / record.get("reused_from", "") / RECORD
-    if "reused_from" in record and source.is_file():
-        fresh: RunRecord = {"suite": record["suite"], **reused_record(entry, source, load_record(source), root=root)}
+    found = load_record(source) if "reused_from" in record and source.is_file() else None
+    if found is not None and all(found.get(k) == record.get(k) for k in SAME_RUN):
+        fresh: RunRecord = {"suite": record["suite"], **reused_record(entry, source, found, root=root)}
         if fresh != record:
             write_json_atomic(path, fresh)
             record = fresh

@@ -2,7 +2,7 @@
 
 Each region between a line `<!-- results: SUITE_DIR -->` and a line `<!-- /results -->` is replaced by the table of
 results/SUITE_DIR/RESULTS.md: its first run of lines that start with `|`, and its "Not retrained..." note if it has
-one. A region may name another report of that folder instead: `<!-- results: small-claims/ABLATIONS.md -->`.
+one. A region may name any other report under results/ instead: `<!-- results: small-claims/ABLATIONS.md -->`.
 Everything outside the regions stays as it is, byte for byte.
 
     python -m benchmarks.results_doc            # rewrite the stale regions

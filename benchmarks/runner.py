@@ -3,12 +3,12 @@ own) and scored on the test split, one record per run, the reports rewritten aft
 
 DIR/runs/ENTRY/seedK/ holds a run (run.json, train.log, metrics.jsonl, checkpoint.pt) and, once scored, record.json;
 the suite skips runs that have a record and resumes a run that has only a checkpoint, so a killed suite continues
-where it stopped. It refuses to start beside a record that this code would not reproduce (an older model revision,
-another dataset), which it would otherwise skip as finished and report as if comparable. The reports are rebuilt
-from every record on disk, so two processes may run parts of one suite (`only`, `first_seed`). A run that some suite
-beside DIR (a folder of DIR's parent) has already finished with the same config, seed, dataset and device (the
-default model is an entry of every ablation suite) is not trained again: its record is copied, with `reused_from`
-naming it.
+where it stopped. It refuses to start where an entry it runs has a record that it would not train (another model
+revision or config, another dataset), which it would otherwise skip as finished and report as if comparable. The
+reports are rebuilt from every record on disk, so two processes may run parts of one suite (`only`, `first_seed`). A
+run that some suite beside DIR (a folder of DIR's parent) has already finished with the same config, seed, dataset
+and device (the default model is an entry of every ablation suite) is not trained again: its record is copied, with
+`reused_from` naming it.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ from benchmarks.records import (
     last_samples_per_s,
     load_record,
     machine,
+    record_paths,
     require_runs,
     reused_record,  # fmt: skip
     run_dir,
@@ -77,7 +78,8 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
     jobs = [(e, k) for e in suite.entries for k in (range(first_seed, seeds) if e.trained else [None])]
     if not report_only:
         assert digest is not None
-        refuse_stale_runs(out, [(e, k) for e, k in jobs if not only or e.name in only], digest)
+        entries = [e for e in suite.entries if not only or e.name in only]
+        refuse_stale_runs(out, entries, preset=preset, steps=steps, digest=digest)
     bar = tqdm(jobs, desc=f"bench {suite.name}", unit="run", disable=not progress, dynamic_ncols=True)
     for entry, seed in bar:
         folder = run_dir(out, entry, seed)
@@ -110,35 +112,43 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
     return records
 
 
-def stale_runs(out: Path, jobs: list[tuple[Entry, int | None]], digest: str) -> list[str]:
-    """The finished runs among `jobs` (entry, seed) that this code would not reproduce, each as 'FOLDER (why)': a
-    trained run of another model revision (a record without one predates revision 2), or any run scored on a
-    dataset of another digest than `digest` (records that predate digests are taken as they are)."""
+def stale_runs(out: Path, entries: list[Entry], *, preset: str, steps: int | None, digest: str) -> list[str]:
+    """The finished runs of `entries` in `out` (every seed on disk, since the reports average them all) that this
+    command would not train, each as 'FOLDER (why)': a trained run of another model revision (a record without
+    one predates revision 2) or of another config (steps included: `entry.run_config(preset, seed, steps)`), or
+    any run scored on a dataset of another digest than `digest` (records that predate digests are taken as they
+    are)."""
+    from fiptr.checkpoint import config_difference
     from fiptr.model import MODEL_REVISION
 
     found = []
-    for entry, seed in jobs:
-        path = run_dir(out, entry, seed) / RECORD
-        if not path.exists():
-            continue
-        record, name = load_record(path), path.parent.relative_to(out).as_posix()
-        revision = record.get("model_revision", 1)
-        if entry.trained and revision != MODEL_REVISION:
-            found.append(f"{name} (model revision {revision}; this code trains revision {MODEL_REVISION})")
-        elif record.get("data_digest", digest) != digest:
-            found.append(f"{name} (dataset {record['data_digest'][:12]}; --data is {digest[:12]})")
+    for entry in entries:
+        for path in record_paths(out, entry):
+            record, name = load_record(path), path.parent.relative_to(out).as_posix()
+            revision = record.get("model_revision", 1)
+            if entry.trained and revision != MODEL_REVISION:
+                found.append(f"{name} (model revision {revision}; this code trains revision {MODEL_REVISION})")
+                continue
+            if entry.trained:
+                seed = int(path.parent.name[len("seed") :])
+                config = config_difference(record.get("config"), entry.run_config(preset, seed, steps))
+                if config:
+                    found.append(f"{name} (another config: {config})")
+                    continue
+            if record.get("data_digest", digest) != digest:
+                found.append(f"{name} (dataset {record['data_digest'][:12]}; --data is {digest[:12]})")
     return found
 
 
-def refuse_stale_runs(out: Path, jobs: list[tuple[Entry, int | None]], digest: str) -> None:
+def refuse_stale_runs(out: Path, entries: list[Entry], *, preset: str, steps: int | None, digest: str) -> None:
     """Before anything trains: a stale run would be skipped as finished and reported beside the new ones."""
-    stale = stale_runs(out, jobs, digest)
+    stale = stale_runs(out, entries, preset=preset, steps=steps, digest=digest)
     if stale:
         raise ValueError(
-            f"{out}: {len(stale)} finished run(s) that this code and dataset would not reproduce, which the suite "
-            f"would skip and report beside new ones: {'; '.join(stale)}. Delete those run folders to retrain them "
-            "(`git rm -r` where committed: the history keeps them), or pass --report to rebuild the reports from "
-            "the runs as they are"
+            f"{out}: {len(stale)} finished run(s) of the entries this command runs that it would not train, which "
+            f"it would skip and report beside the new ones: {'; '.join(stale)}. Delete those run folders to "
+            "retrain them (`git rm -r` where committed: the history keeps them; then `rm -r` what git ignores, a "
+            "checkpoint among it), or pass --report to rebuild the reports from the runs as they are"
         )
 
 

@@ -137,16 +137,24 @@ def same_config(stored: Any, run: RunConfig) -> bool:
         return False
 
 
+def config_difference(stored: Any, run: RunConfig) -> str:
+    """'' where `same_config(stored, run)`; else up to three of the fields that differ, as 'FIELD: X there, Y
+    here'."""
+    if same_config(stored, run):
+        return ""
+    theirs, ours = stored if isinstance(stored, dict) else {}, to_dict(run)
+    try:  # name the field that differs, not one added since (absent there)
+        theirs = to_dict(from_dict(RunConfig, theirs))
+    except (ValueError, TypeError):
+        pass
+    return ", ".join(f"{k}: {_leaf(theirs, k)!r} there, {_leaf(ours, k)!r} here"
+                     for k in differing_fields(theirs, ours)[:3]) or "no config kept"  # fmt: skip
+
+
 def check_resumable(state: dict[str, Any], run: RunConfig, world_size: int, path: Path) -> None:
     """--resume continues only the run that wrote the checkpoint: same config, same number of ranks."""
-    if not same_config(state.get("config"), run):
-        theirs, ours = state.get("config") or {}, to_dict(run)
-        try:  # name the field that differs, not one added since (absent there)
-            theirs = to_dict(from_dict(RunConfig, theirs))
-        except (ValueError, TypeError):
-            pass
-        shown = ", ".join(f"{k}: {_leaf(theirs, k)!r} there, {_leaf(ours, k)!r} here"
-                          for k in differing_fields(theirs, ours)[:3])  # fmt: skip
+    shown = config_difference(state.get("config"), run)
+    if shown:
         raise ValueError(f"--resume: {path} was trained with another config ({shown}); use a new --out")
     if int(state.get("world_size", 1)) != world_size:
         raise ValueError(

@@ -1,5 +1,5 @@
 """The oracle-bev ablations in one table: each row's seeds and mean ± std from its suite's records, its VPQ minus
-the default model's with Welch's verdict, and no mAP for a variant without a trained box branch."""
+the default model's in its own suite with Welch's verdict, and no mAP for a variant without a trained box branch."""
 
 import json
 from pathlib import Path
@@ -24,10 +24,11 @@ def row(lines: list[str], text: str) -> list[str]:
 
 
 def test_each_row_has_its_seeds_means_and_its_difference_to_the_default_model(tmp_path):
-    for seed, (fada, rnn) in enumerate([(0.30, 0.20), (0.31, 0.21), (0.32, 0.22)]):
-        write_record(tmp_path, "predictor", "fada", seed, (fada, 0.10 + seed / 100))  # far: 10, 11, 12
-        write_record(tmp_path, "predictor", "rnn", seed, (rnn, 0.12 + seed / 100))  # far: 12, 13, 14
+    for seed, (near_fada, near_rnn) in enumerate([(0.30, 0.20), (0.31, 0.21), (0.32, 0.22)]):
+        write_record(tmp_path, "predictor", "fada", seed, (near_fada, 0.10 + seed / 100))  # far: 10, 11, 12
+        write_record(tmp_path, "predictor", "rnn", seed, (near_rnn, 0.12 + seed / 100))  # far: 12, 13, 14
     write_record(tmp_path, "branches", "without-box-branch", 0, (0.35, 0.12), box_loss=0.0)
+    write_record(tmp_path, "branches", "box-and-mask-branch", 0, (0.20, 0.10))  # the default, in the branches suite
     lines = ablation_lines(tmp_path, "small")
     assert len(lines) == 2 + len(ROWS)
     fiptr = row(lines, "**FipTR**")
@@ -38,7 +39,8 @@ def test_each_row_has_its_seeds_means_and_its_difference_to_the_default_model(tm
     rnn = row(lines, "RNN")
     assert rnn[4:8] == ["50.0 ± 0.0", "40.0 ± 0.0", "21.0 ± 1.0", "13.0 ± 1.0"] and rnn[10] == "-10.0↓ / +2.0"
     without_box = row(lines, "without the box branch")
-    assert without_box[2] == "1" and without_box[8:11] == ["–", "–", "+4.0? / +1.0?"]  # its mAP means nothing
+    # against its own suite's default (20 / 10), not the predictor suite's (31 / 11); its mAP means nothing
+    assert without_box[2] == "1" and without_box[8:11] == ["–", "–", "+15.0? / +2.0?"]
     assert without_box[11] == "IoU near 5.2, VPQ far 1.1 |"
     missing = row(lines, "CNN")
     assert missing[2:4] == ["–", "–"] and missing[-1] == "52.4 / 33.0 |"  # not run yet: the paper's still shown

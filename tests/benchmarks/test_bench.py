@@ -154,6 +154,10 @@ def test_a_run_another_suite_finished_with_the_same_config_is_reused_not_retrain
     assert reported[0]["metrics"]["iou_near"] == 0.5  # the copy follows its source
     assert json.loads((runs / "fada" / "seed0" / "record.json").read_text())["metrics"]["iou_near"] == 0.5
     assert seed0_checkpoint(tmp_path / "ablation", "fada") == source.parent / "checkpoint.pt"  # for the pictures
+    retrained = {**first, "model_revision": MODEL_REVISION + 1, "metrics": {**first["metrics"], "iou_near": 0.25}}
+    write_json_atomic(source, retrained)  # another run now: the copy keeps the one it copied
+    reported = run_suite(ablation, preset="tiny", out=tmp_path / "ablation", progress=False, report_only=True)
+    assert reported[0]["metrics"]["iou_near"] == 0.5 and reported[0]["model_revision"] == MODEL_REVISION
     write_json_atomic(source, first)
     # ablation/runs/fada (a copy) sorts before main/: the new copy still names the original
     again = run_suite(Suite("z", "copy", (ablation.entries[0],)), preset="tiny", out=tmp_path / "z", data=data,
@@ -197,8 +201,8 @@ def test_first_seed_leaves_the_earlier_seeds_to_another_process(data, tmp_path):
 
 
 def test_a_suite_refuses_to_start_beside_a_run_this_code_would_not_reproduce(data, tmp_path, monkeypatch):
-    """A record of an older model revision or of another dataset would be skipped as finished and reported beside
-    the new runs: the suite names it and trains nothing, unless it is outside what the command runs."""
+    """A record of another model revision, config or dataset would be skipped as finished and averaged with the
+    new runs: the suite names it and trains nothing, unless its entry is not one the command runs."""
     suite = Suite("mini", "two entries", (Entry("static", reference="static"), Entry("fiptr", track="oracle-bev")))
     out = tmp_path / "mini"
     first = run_suite(suite, preset="tiny", out=out, data=data, steps=2, progress=False)
@@ -206,18 +210,26 @@ def test_a_suite_refuses_to_start_beside_a_run_this_code_would_not_reproduce(dat
     write_json_atomic(seed0, {k: v for k, v in first[1].items() if k != "model_revision"})  # predates revision 2
     monkeypatch.setattr(runner, "train_and_score", lambda *a, **k: pytest.fail("trained beside a stale run"))
     why = rf"runs/fiptr/seed0 \(model revision 1; this code trains revision {MODEL_REVISION}\)"
-    with pytest.raises(ValueError, match=rf"mini: 1 finished run\(s\) .*: {why}\. Delete .*git rm -r"):
+    with pytest.raises(ValueError, match=rf"mini: 1 finished run\(s\) .*: {why}\. Delete .*git rm -r.*rm -r"):
         run_suite(suite, preset="tiny", out=out, data=data, steps=2, seeds=2, progress=False)
     assert not (out / "runs" / "fiptr" / "seed1").exists()  # refused before the first new run
+    with pytest.raises(ValueError, match=why):  # seed 0 is not the command's, but the report would average it
+        run_suite(suite, preset="tiny", out=out, data=data, steps=2, seeds=2, first_seed=1, progress=False)
+    assert [r["seed"] for r in run_suite(suite, preset="tiny", out=out, data=data, progress=False,
+                                         only=("static",))] == [None, 0]  # fmt: skip  # fiptr not the command's
     write_json_atomic(static, {**first[0], "data_digest": "f" * 64})
     with pytest.raises(ValueError, match=rf"2 finished run\(s\) .*: runs/static \(dataset ffffffffffff; --data is "
                                          rf"{dataset_digest(read_manifest(data))[:12]}\); {why}"):  # fmt: skip
         run_suite(suite, preset="tiny", out=out, data=data, steps=2, progress=False)
     assert len(run_suite(suite, preset="tiny", out=out, progress=False, report_only=True)) == 2  # as they are
-    monkeypatch.undo()
     write_json_atomic(static, first[0])
+    write_json_atomic(seed0, first[1])
+    with pytest.raises(ValueError, match=r"runs/fiptr/seed0 \(another config: train.steps: 2 there, 3 here\)"):
+        run_suite(suite, preset="tiny", out=out, data=data, steps=3, progress=False)
+    monkeypatch.undo()
     records = run_suite(suite, preset="tiny", out=out, data=data, steps=2, seeds=2, first_seed=1, progress=False)
-    assert [r["seed"] for r in records] == [None, 0, 1]  # seed 0 was not the command's: seed 1 trained beside it
+    assert [r["seed"] for r in records] == [None, 0, 1]  # seed 0 is of this code: seed 1 trained beside it
+    write_json_atomic(seed0, {k: v for k, v in first[1].items() if k != "model_revision"})
     shutil.rmtree(seed0.parent)  # what the message asks for: seed 0 is retrained
     again = run_suite(suite, preset="tiny", out=out, data=data, steps=2, progress=False)[1]
     assert again["model_revision"] == MODEL_REVISION and not again["resumed"]

@@ -12,6 +12,7 @@ from pathlib import Path
 from benchmarks.records import METRIC_KEYS
 from benchmarks.reports import table_values
 from benchmarks.suites import BRANCHES, MATCHING, PREDICTOR, SHARED, Suite
+from benchmarks.verdicts import ALPHA, MARKS, _budget, entry_records, suite_entry, verdict
 
 # (paper table, suite, entry, what the row changes); the first row is the default model
 ROWS: tuple[tuple[str, Suite, str, str], ...] = (
@@ -61,8 +62,6 @@ def _has_box_branch(config: dict) -> bool:
 def ablation_lines(results: Path, preset: str) -> list[str]:
     """The table's lines: per row the seeds, budget, mean ± std of IoU / VPQ near and far, mAP and mAVE, and VPQ
     near / far minus the default model's in the row's suite (DEFAULTS), marked with Welch's verdict (MARKS)."""
-    from benchmarks.claims import MARKS, _budget, entry_records, suite_entry, verdict
-
     head = ("| table | entry | seeds | training steps (model revision) | IoU near | IoU far | VPQ near | VPQ far | "
             "mAP | mAVE m/s | VPQ near / far minus FipTR | paper VPQ near / far (nuScenes) |")  # fmt: skip
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
@@ -96,8 +95,6 @@ def ablation_lines(results: Path, preset: str) -> list[str]:
 
 
 def ablation_report(results: Path, preset: str) -> str:
-    from benchmarks.claims import ALPHA
-
     return "\n".join([
         f"# The oracle-bev ablations on `{preset}` (paper Tables 2, 4, 5, 6)", "",
         "From the predictor, shared, matching and branches suites' records (`python -m benchmarks.claims`); test "

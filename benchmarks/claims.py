@@ -17,14 +17,14 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from benchmarks.records import METRIC_TITLES, RunRecord, load_record, record_paths
+from benchmarks.records import METRIC_TITLES
 from benchmarks.reports import table_values
 from benchmarks.scenarios import samples_of, scenario_order, scenario_scores
-from benchmarks.suites import BRANCHES, ENCODERS, MAIN, MATCHING, PREDICTOR, SHARED, Entry, Suite
+from benchmarks.suites import BRANCHES, ENCODERS, MAIN, MATCHING, PREDICTOR, SHARED, Suite
+from benchmarks.verdicts import ALPHA, MARKS, _budget, _is_reference, _spread, entry_records, verdict
 from simdata.storage import write_text_atomic
 
 VPQ = ("vpq_near", "vpq_far")
-ALPHA = 0.05
 
 
 @dataclass(frozen=True)
@@ -84,59 +84,6 @@ EXTRAPOLATIONS = {
     "constant-velocity": "constant velocity's (true velocities)",
     "occupancy-velocity": "occupancy-velocity's (velocities measured on the past occupancy)",
 }
-MARKS = {"held": "↑", "did not hold": "↓", "not separable from noise": "", "one seed": "?"}
-
-
-def verdict(better: list[float], worse: list[float], exact: tuple[bool, bool] = (False, False)) -> str:
-    """'held', 'did not hold', 'not separable from noise', or 'one seed' where a side has fewer than two values.
-    exact: whether each side is a single score without noise (a reference predictor's); the other is tested
-    against it."""
-    from scipy.stats import ttest_1samp, ttest_ind
-
-    sides = (better, worse)
-    if any(len(v) < 2 and not e for v, e in zip(sides, exact)):
-        return "one seed"
-    diff = statistics.fmean(better) - statistics.fmean(worse)
-    spread = [0.0 if e else statistics.variance(v) for v, e in zip(sides, exact)]
-    if spread[0] == spread[1] == 0.0:
-        p = 0.0 if diff != 0 else 1.0  # no spread at all: any difference is exact
-    elif any(exact):
-        sample, fixed = (worse, better) if exact[0] else (better, worse)
-        p = float(ttest_1samp(sample, statistics.fmean(fixed)).pvalue)
-    else:
-        p = float(ttest_ind(better, worse, equal_var=False).pvalue)
-    if p >= ALPHA:
-        return "not separable from noise"
-    return "held" if diff > 0 else "did not hold"
-
-
-def suite_entry(suite: Suite, name: str) -> Entry:
-    match = [e for e in suite.entries if e.name == name]
-    if not match:
-        raise ValueError(f"suite {suite.name} has no entry {name!r}")
-    return match[0]
-
-
-def entry_records(results: Path, preset: str, suite: Suite, entry: str) -> list[RunRecord]:
-    return [load_record(p) for p in record_paths(results / f"{preset}-{suite.name}", suite_entry(suite, entry))]
-
-
-def _spread(values: list[float]) -> str:
-    return f"{statistics.stdev(values):.1f}" if len(values) > 1 else "–"
-
-
-def _is_reference(records: list[RunRecord]) -> bool:
-    """A reference predictor's records (static, constant velocity): one exact score, no seeds, no budget."""
-    return bool(records[0].get("reference"))
-
-
-def _budget(records: list[RunRecord]) -> str:
-    """Training steps and model revision (a record without one predates revision 2), e.g. '1,000 (rev. 1)'; '–'
-    for a reference predictor."""
-    if _is_reference(records):
-        return "–"
-    found = sorted({(r["config"]["train"]["steps"], r.get("model_revision", 1)) for r in records if "config" in r})
-    return " / ".join(f"{steps:,} (rev. {rev})" for steps, rev in found) or "?"
 
 
 def claim_row(claim: Claim, results: Path, preset: str) -> str:

@@ -66,20 +66,19 @@ def ablation_lines(results: Path, preset: str) -> list[str]:
             "mAP | mAVE m/s | VPQ near / far minus FipTR | paper VPQ near / far (nuScenes) |")  # fmt: skip
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
 
-    def values(suite: Suite, entry: str) -> list[dict[str, float]]:
-        return [table_values(r) for r in entry_records(results, preset, suite, entry)]
-
     for table, suite, entry, text in ROWS:
-        runs, default = values(suite, entry), values(suite, DEFAULTS[suite.name])
+        records = entry_records(results, preset, suite, entry)
+        runs = [table_values(r) for r in records]
+        default = [table_values(r) for r in entry_records(results, preset, suite, DEFAULTS[suite.name])]
         paper = _paper({**DEFAULT_PAPER, **suite_entry(suite, entry).paper} if entry == ROWS[0][2] else
                        suite_entry(suite, entry).paper)  # fmt: skip
         if not runs:
             lines.append(f"| {table} | {text} | – | – |" + " – |" * 7 + f" {paper} |")
             continue
-        boxes = all(_has_box_branch(r.get("config", {})) for r in entry_records(results, preset, suite, entry))
+        boxes = all(_has_box_branch(r.get("config", {})) for r in records)
         detection = ("map", "mave") if boxes else ()  # without a trained box branch its mAP means nothing
-        column = {k: [v[k] for v in runs if k in v] for k in (*METRIC_KEYS, *detection)}
-        column.setdefault("map", []), column.setdefault("mave", [])
+        column = {k: [v[k] for v in runs if k in v and (k in METRIC_KEYS or k in detection)]
+                  for k in (*METRIC_KEYS, "map", "mave")}  # fmt: skip
         cells = [_cell(column[k]) for k in METRIC_KEYS] + [_cell(column["map"]), _cell(column["mave"], 2)]
         if entry == DEFAULTS[suite.name] or not default:
             delta = "–"
@@ -89,8 +88,8 @@ def ablation_lines(results: Path, preset: str) -> list[str]:
                 f"{MARKS[verdict(column[k], [d[k] for d in default])]}"
                 for k in VPQ
             )
-        budget = _budget(entry_records(results, preset, suite, entry))
-        lines.append(f"| {table} | {text} | {len(runs)} | {budget} | {' | '.join(cells)} | {delta} | {paper} |")
+        lines.append(f"| {table} | {text} | {len(runs)} | {_budget(records)} | {' | '.join(cells)} | {delta} | "
+                     f"{paper} |")  # fmt: skip
     return lines
 
 

@@ -76,9 +76,15 @@ def init(device: str) -> Context:
     return Context(rank=rank, world_size=world_size, device=dev)
 
 
-def shutdown(ctx: Context) -> None:
-    if ctx.distributed and dist.is_initialized():
-        dist.destroy_process_group()
+def shutdown(ctx: Context, *, finished: bool) -> None:
+    """Leave the process group. After a finished run the ranks first meet at a barrier, so that none closes its
+    connections while a peer still has work in flight on them; after a failure they do not (a peer may never
+    come), and torchrun stops the rest."""
+    if not (ctx.distributed and dist.is_initialized()):
+        return
+    if finished:
+        dist.barrier()
+    dist.destroy_process_group()
 
 
 class _AllReduceSum(torch.autograd.Function):

@@ -159,16 +159,19 @@ def train(run: RunConfig, data_dir: Path, out_dir: Path, *, device: str = "cpu",
     """
     family = family or family_of(run.model.kind)
     ctx = distributed.init(device)
+    finished = False
     try:
         with folder_lock(out_dir) if ctx.is_main else contextlib.nullcontext():  # one job per run folder
-            return _train(run, Path(data_dir), Path(out_dir), ctx, family, resume=resume, data_config=data_config,
-                          progress=progress and ctx.is_main, tensorboard=tensorboard)  # fmt: skip
+            result = _train(run, Path(data_dir), Path(out_dir), ctx, family, resume=resume, data_config=data_config,
+                            progress=progress and ctx.is_main, tensorboard=tensorboard)  # fmt: skip
+        finished = True
+        return result
     except OSError as e:  # a write cut short (a full disk) often names no file: name the run's folder
         if e.filename is None:
             raise OSError(e.errno, e.strerror or str(e), str(out_dir)) from e
         raise
     finally:
-        distributed.shutdown(ctx)
+        distributed.shutdown(ctx, finished=finished)
 
 
 def _train(run: RunConfig, data_dir: Path, out_dir: Path, ctx: distributed.Context, family: ModelFamily, *,

@@ -3,6 +3,7 @@ torchrun train like one process with the same global batch (batch norm and loss 
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from typing import Any, cast
@@ -67,11 +68,27 @@ def train_cli(data, out, *, procs, batch_size):
         flags += ["--set", kv]  # fmt: skip
     launcher = ["-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={procs}"] if procs > 1 else []
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    done = subprocess.run([sys.executable, *launcher, "-m", "fiptr", "train", *flags], env=env,
-                          capture_output=True, text=True, timeout=600)  # fmt: skip
+    for attempt in (1, 2):
+        done = subprocess.run([sys.executable, *launcher, "-m", "fiptr", "train", *flags], env=env,
+                              capture_output=True, text=True, timeout=600)  # fmt: skip
+        # gloo can abort a rank as its process exits, its C++ threads outliving the interpreter (the race of
+        # pytorch/pytorch#179291); seen once in about 30 runs of this test. Only that abort, only after the run
+        # wrote its last validation, is tried once more: anything else, or twice, fails.
+        if done.returncode == 0 or attempt == 2 or not exit_abort(done.stderr, out, steps=3):
+            break
+        shutil.rmtree(out)
     assert done.returncode == 0, done.stderr[-3000:]
-    records = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    return [r for r in records if "grad_norm" in r], done.stdout
+    return [r for r in read_records(out) if "grad_norm" in r], done.stdout
+
+
+def read_records(out):
+    path = out / "metrics.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+def exit_abort(stderr, out, *, steps):
+    finished = any(r.get("split") == "val" and r["step"] == steps for r in read_records(out))
+    return finished and "terminate called without an active exception" in stderr
 
 
 def test_two_gloo_processes_train_like_one_with_the_same_global_batch(data, tmp_path):

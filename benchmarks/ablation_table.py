@@ -9,7 +9,7 @@ from __future__ import annotations
 import statistics
 from pathlib import Path
 
-from benchmarks.records import METRIC_KEYS
+from benchmarks.records import METRIC_KEYS, mean_std
 from benchmarks.reports import table_values
 from benchmarks.suites import BRANCHES, MATCHING, PREDICTOR, SHARED, Suite
 from benchmarks.verdicts import ALPHA, MARKS, _budget, entry_records, suite_entry, verdict
@@ -37,13 +37,6 @@ DEFAULT_PAPER = {k: v for k, v in next(e for e in BRANCHES.entries if e.name == 
                  if k in ("map", "mave")}  # fmt: skip
 PAPER_KEYS = {"iou_near": "IoU near", "iou_far": "IoU far", "vpq_near": "VPQ near", "vpq_far": "VPQ far",
               "map": "mAP", "mave": "mAVE"}  # fmt: skip
-
-
-def _cell(values: list[float], digits: int = 1) -> str:
-    if not values:
-        return "–"
-    mean = f"{statistics.fmean(values):.{digits}f}"
-    return f"{mean} ± {statistics.stdev(values):.{digits}f}" if len(values) > 1 else mean
 
 
 def _paper(paper: dict[str, float]) -> str:
@@ -79,7 +72,7 @@ def ablation_lines(results: Path, preset: str) -> list[str]:
         detection = ("map", "mave") if boxes else ()  # without a trained box branch its mAP means nothing
         column = {k: [v[k] for v in runs if k in v and (k in METRIC_KEYS or k in detection)]
                   for k in (*METRIC_KEYS, "map", "mave")}  # fmt: skip
-        cells = [_cell(column[k]) for k in METRIC_KEYS] + [_cell(column["map"]), _cell(column["mave"], 2)]
+        cells = [mean_std(column[k]) for k in METRIC_KEYS] + [mean_std(column["map"]), mean_std(column["mave"], 2)]
         if entry == DEFAULTS[suite.name] or not default:
             delta = "–"
         else:

@@ -150,5 +150,13 @@ def last_samples_per_s(run: Path) -> float | None:
     return rows[-1]["samples_per_s"] if rows else None
 
 
+def mean_std(values: list[float], digits: int = 1) -> str:
+    """A table cell: 'mean ± sample std' over seeds, the mean alone for one value, '–' for none."""
+    if not values:
+        return "–"
+    mean = f"{statistics.fmean(values):.{digits}f}"
+    return f"{mean} ± {statistics.stdev(values):.{digits}f}" if len(values) > 1 else mean
+
+
 def machine() -> str:
     return f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}, Python {platform.python_version()}"

@@ -20,7 +20,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from benchmarks.records import METRIC_KEYS, METRIC_TITLES
+from benchmarks.records import METRIC_KEYS, METRIC_TITLES, mean_std
 from fiptr.charts import SERIES
 from simdata.config import SCENARIOS
 from simdata.show import write_png
@@ -52,11 +52,6 @@ def samples_of(scores: Scores) -> dict[str, int]:
     return {s: next(int(c[s]["samples"][0]) for c in scores.values() if s in c) for s in scenario_order(scores)}
 
 
-def _cell(values: list[float]) -> str:
-    mean = statistics.fmean(values)
-    return f"{mean:.1f} ± {statistics.stdev(values):.1f}" if len(values) > 1 else f"{mean:.1f}"
-
-
 def scenario_tables(scores: Scores) -> list[str]:
     """Markdown: a table of VPQ and one of IoU, a row per entry, a column per scenario, cells "near / far"
     (mean ± std over runs); the header gives each scenario's test samples, and a line names the simulator's
@@ -69,7 +64,7 @@ def scenario_tables(scores: Scores) -> list[str]:
         head = f"| {label} near / far | " + " | ".join(f"{s} ({samples[s]})" for s in order) + " |"
         lines += ["", head, "|" + "---|" * (len(order) + 1)]
         for entry, by_scenario in scores.items():
-            cells = [f"{_cell(by_scenario[s][f'{metric}_near'])} / {_cell(by_scenario[s][f'{metric}_far'])}"
+            cells = [f"{mean_std(by_scenario[s][f'{metric}_near'])} / {mean_std(by_scenario[s][f'{metric}_far'])}"
                      if s in by_scenario else "–" for s in order]  # fmt: skip
             lines.append(f"| {entry} | " + " | ".join(cells) + " |")
     absent = [s for s in SCENARIOS if s not in order]

@@ -1,22 +1,14 @@
 """The oracle-bev ablations in one table: each row's seeds and mean ± std from its suite's records, its VPQ minus
 the default model's in its own suite with Welch's verdict, and no mAP for a variant without a trained box branch."""
 
-import json
-from pathlib import Path
+from functools import partial
 
 from benchmarks.ablation_table import ROWS, ablation_lines, ablations_path
 from benchmarks.claims import claims_path, write_claims
+from tests.helpers import write_run_record
 
-
-def write_record(results: Path, suite: str, entry: str, seed: int, vpq: tuple[float, float], *,
-                 box_loss: float = 2.0) -> None:  # fmt: skip
-    folder = results / f"small-{suite}" / "runs" / entry / f"seed{seed}"
-    folder.mkdir(parents=True)
-    metrics = {"iou_near": 0.5, "iou_far": 0.4, "vpq_near": vpq[0], "vpq_far": vpq[1],
-               "detection": {"map": 0.25, "mave": 0.5}}  # fmt: skip
-    config = {"train": {"steps": 4000}, "model": {"loss": {"box": box_loss}}}
-    record = {"entry": entry, "seed": seed, "metrics": metrics, "config": config, "model_revision": 2}
-    (folder / "record.json").write_text(json.dumps(record))
+# the ablations' runs: 4,000 steps, a box branch unless a row trains without it
+write_record = partial(write_run_record, steps=4000, box_loss=2.0)
 
 
 def row(lines: list[str], text: str) -> list[str]:

@@ -9,6 +9,7 @@ import pytest
 import benchmarks.claims as claims
 from benchmarks.claims import BEYOND, CLAIMS, claims_path, claims_report, main, verdict, write_claims
 from benchmarks.results_doc import RESULTS
+from tests.helpers import write_run_record
 
 
 def test_verdicts_of_hand_worked_cases():
@@ -43,14 +44,8 @@ def test_the_t_test_is_welchs_not_the_pooled_one():
     assert verdict(a, b) == "held"
 
 
-def write_record(results: Path, suite: str, entry: str, seed: int, vpq_near: float, *, steps: int = 1000,
-                 digest: str = "d1") -> None:  # fmt: skip
-    folder = results / f"small-{suite}" / "runs" / entry / f"seed{seed}"
-    folder.mkdir(parents=True)
-    metrics = {"iou_near": 0.5, "iou_far": 0.4, "vpq_near": vpq_near, "vpq_far": 0.3}
-    record = {"entry": entry, "seed": seed, "metrics": metrics, "config": {"train": {"steps": steps}},
-              "model_revision": 2, "data_digest": digest}  # fmt: skip
-    (folder / "record.json").write_text(json.dumps(record))
+def write_record(results: Path, suite: str, entry: str, seed: int, vpq_near: float, **kw) -> None:
+    write_run_record(results, suite, entry, seed, (vpq_near, 0.3), **kw)
 
 
 def test_a_claims_row_gives_the_difference_the_spreads_and_the_verdict_per_metric(tmp_path):

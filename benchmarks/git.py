@@ -36,28 +36,29 @@ def git_commit(out: Path, message: str) -> None:
 
 def refresh_results_page(out: Path) -> list[Path]:
     """Where the suite folder is ROOT/results/PRESET-SUITE of a tree with ROOT/docs/results.md, the preset's
-    claims report and ablations' table (benchmarks.claims) and that page's regions rewritten from the reports
-    (benchmarks.results_doc), so a suite's commit never leaves them, which the tests hold to the records, stale;
-    [] elsewhere, or with a warning where the page cannot be rendered."""
+    claims report and ablations' table (benchmarks.claims) and the regions of that page and of ROOT/README.md
+    rewritten from the reports (benchmarks.results_doc), so a suite's commit never leaves them, which the tests
+    hold to the records, stale; [] elsewhere, or with a warning where a page cannot be rendered."""
     from benchmarks.ablation_table import ablations_path
     from benchmarks.claims import claims_path, write_claims
-    from benchmarks.results_doc import doc_for, update
+    from benchmarks.results_doc import doc_for, pages_for, update
     from simdata.config import DATA_PRESETS
 
     results = out.resolve().parent
-    doc = doc_for(results)
-    if results.name != "results" or not doc.is_file():
+    if results.name != "results" or not doc_for(results).is_file():
         return []
+    pages = [page for page in pages_for(results) if page.is_file()]
     preset = out.resolve().name.split("-")[0]
     claims = [claims_path(results, preset), ablations_path(results, preset)] if preset in DATA_PRESETS else []
     try:
         if claims:
             write_claims(results, preset)
-        update(doc, results)
+        for page in pages:
+            update(page, results)
     except ValueError as e:
-        print(f"fiptr-bench: warning: {doc} not updated: {e}", file=sys.stderr)
+        print(f"fiptr-bench: warning: {' and '.join(map(str, pages))} not updated: {e}", file=sys.stderr)
         return []
-    return [*claims, doc]
+    return [*claims, *pages]
 
 
 def git(where: Path, *args: str, check: bool = True, attempts: int = 30) -> subprocess.CompletedProcess[str]:

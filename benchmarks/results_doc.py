@@ -1,11 +1,12 @@
-"""docs/results.md's suite tables, copied from the committed reports so that the page cannot drift from them.
+"""The README's and docs/results.md's suite tables, copied from the committed reports so that the pages cannot
+drift from them.
 
 Each region between a line `<!-- results: SUITE_DIR -->` and a line `<!-- /results -->` is replaced by the table of
 results/SUITE_DIR/RESULTS.md: its first run of lines that start with `|`, and its "Not retrained..." note if it has
 one. A region may name any other report under results/ instead: `<!-- results: small-claims/ABLATIONS.md -->`.
 Everything outside the regions stays as it is, byte for byte.
 
-    python -m benchmarks.results_doc            # rewrite the stale regions
+    python -m benchmarks.results_doc            # rewrite the stale regions of both pages
     python -m benchmarks.results_doc --check    # write nothing; exit 1 naming the stale regions (the tests run this)
 """
 
@@ -23,8 +24,14 @@ def doc_for(results_root: Path) -> Path:
     return results_root.parent / "docs" / "results.md"
 
 
+def pages_for(results_root: Path) -> list[Path]:
+    """The pages with regions of that tree: its README (the main table) and its results page."""
+    return [results_root.parent / "README.md", doc_for(results_root)]
+
+
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 DOC = doc_for(RESULTS)
+README = RESULTS.parent / "README.md"
 BEGIN, END = "<!-- results: ", "<!-- /results -->"
 NOTE = "Not retrained"
 
@@ -90,20 +97,25 @@ def update(doc_path: Path = DOC, results_root: Path = RESULTS, *, check: bool = 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="python -m benchmarks.results_doc", description="Copy the suites' tables into docs/results.md."
+        prog="python -m benchmarks.results_doc",
+        description="Copy the suites' tables into the README and docs/results.md.",
     )
     p.add_argument("--check", action="store_true", help="write nothing; exit 1 if a region is stale")
-    p.add_argument("--doc", type=Path, default=DOC, help="the page to update (default: docs/results.md)")
+    p.add_argument("--doc", type=Path, action="append",
+                   help="a page to update (repeatable; default: README.md and docs/results.md)")  # fmt: skip
     p.add_argument("--results", type=Path, default=RESULTS, help="the suites' folder (default: results/)")
     args = p.parse_args(argv)
-    try:
-        stale = update(args.doc, args.results, check=args.check)
-    except (OSError, ValueError) as e:
-        p.exit(2, f"{p.prog}: error: {e}\n")
-    for suite in stale:
-        verb = "is stale" if args.check else "rewritten"
-        print(f"{args.doc}: the region of {suite} {verb}", file=sys.stderr if args.check else sys.stdout)
-    return 1 if args.check and stale else 0
+    stale_any = False
+    for doc in args.doc or pages_for(args.results):
+        try:
+            stale = update(doc, args.results, check=args.check)
+        except (OSError, ValueError) as e:
+            p.exit(2, f"{p.prog}: error: {doc}: {e}\n")
+        for suite in stale:
+            verb = "is stale" if args.check else "rewritten"
+            print(f"{doc}: the region of {suite} {verb}", file=sys.stderr if args.check else sys.stdout)
+        stale_any = stale_any or bool(stale)
+    return 1 if args.check and stale_any else 0
 
 
 if __name__ == "__main__":

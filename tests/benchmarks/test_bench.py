@@ -358,12 +358,15 @@ def test_git_commit_of_a_suite_in_results_rewrites_the_claims_report_and_results
     (tmp_path / "docs").mkdir()
     page = tmp_path / "docs" / "results.md"
     page.write_text("intro\n<!-- results: small-main -->\nold table\n<!-- /results -->\nend\n")
+    readme = tmp_path / "README.md"
+    readme.write_text("# x\n<!-- results: small-main -->\n<!-- /results -->\n")
     git_commit(suite, "first")
-    assert page.read_text() == ("intro\n<!-- results: small-main -->\n\n| entry | VPQ |\n|---|---|\n| fiptr | 1.0 |\n"
-                                "\n<!-- /results -->\nend\n")  # fmt: skip
+    table = "\n| entry | VPQ |\n|---|---|\n| fiptr | 1.0 |\n\n"
+    assert page.read_text() == f"intro\n<!-- results: small-main -->\n{table}<!-- /results -->\nend\n"
+    assert readme.read_text() == f"# x\n<!-- results: small-main -->\n{table}<!-- /results -->\n"
     files = subprocess.run(["git", "-C", str(tmp_path), "ls-files"], capture_output=True, text=True).stdout.split()
-    assert files == ["docs/results.md", "results/small-claims/ABLATIONS.md", "results/small-claims/RESULTS.md",
-                     "results/small-main/RESULTS.md"]  # fmt: skip
+    assert files == ["README.md", "docs/results.md", "results/small-claims/ABLATIONS.md",
+                     "results/small-claims/RESULTS.md", "results/small-main/RESULTS.md"]  # fmt: skip
     claims = (tmp_path / "results" / "small-claims" / "RESULTS.md").read_text()
     assert "| – | – | not run (fiptr-oracle-bev and dense-oracle-bev) |" in claims
     status = subprocess.run(["git", "-C", str(tmp_path), "status", "--porcelain"], capture_output=True, text=True)

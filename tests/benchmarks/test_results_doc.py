@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks.results_doc import DOC, RESULTS, main, update
+from benchmarks.results_doc import DOC, README, RESULTS, main, update
 
 REPORT = """# Main result (paper Table 1)
 
@@ -74,6 +74,7 @@ def test_a_region_may_name_another_report_of_a_folder_but_none_outside_the_resul
     assert "stolen" not in doc.read_text()
 
 
-def test_the_repositorys_results_page_matches_the_committed_reports():
-    assert "<!-- results: small-main -->" in DOC.read_text()
-    assert update(DOC, RESULTS, check=True) == [], "run: python -m benchmarks.results_doc"
+def test_the_repositorys_results_page_and_readme_match_the_committed_reports():
+    for page in (DOC, README):
+        assert "<!-- results: small-main -->" in page.read_text(), page
+        assert update(page, RESULTS, check=True) == [], f"{page}: run python -m benchmarks.results_doc"

@@ -72,13 +72,15 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
                          f"{seeds - 1})")  # fmt: skip
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    data = suite_dataset(out, data, preset, progress=progress, report_only=report_only)
     steps = steps or suite.steps
+    entries = [e for e in suite.entries if not only or e.name in only]
+    if data is None and not report_only:  # what needs no digest is refused before a dataset is generated for it
+        refuse_stale_runs(out, entries, preset=preset, steps=steps, digest=None)
+    data = suite_dataset(out, data, preset, progress=progress, report_only=report_only)
     digest = dataset_digest(read_manifest(data)) if data is not None and not report_only else None
     jobs = [(e, k) for e in suite.entries for k in (range(first_seed, seeds) if e.trained else [None])]
     if not report_only:
         assert digest is not None
-        entries = [e for e in suite.entries if not only or e.name in only]
         refuse_stale_runs(out, entries, preset=preset, steps=steps, digest=digest)
     bar = tqdm(jobs, desc=f"bench {suite.name}", unit="run", disable=not progress, dynamic_ncols=True)
     for entry, seed in bar:
@@ -112,12 +114,13 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
     return records
 
 
-def stale_runs(out: Path, entries: list[Entry], *, preset: str, steps: int | None, digest: str) -> list[str]:
+def stale_runs(out: Path, entries: list[Entry], *, preset: str, steps: int | None,
+               digest: str | None) -> list[str]:  # fmt: skip
     """The finished runs of `entries` in `out` (every seed on disk, since the reports average them all) that this
     command would not train, each as 'FOLDER (why)': a trained run of another model revision (a record without
-    one predates revision 2) or of another config (steps included: `entry.run_config(preset, seed, steps)`), or
-    any run scored on a dataset of another digest than `digest` (records that predate digests are taken as they
-    are)."""
+    one predates revision 2) or of another config (steps included: `entry.run_config(preset, seed, steps)`), or,
+    unless `digest` is None, any run scored on a dataset of another digest (records that predate digests are
+    taken as they are)."""
     from fiptr.checkpoint import config_difference
     from fiptr.model import MODEL_REVISION
 
@@ -135,12 +138,13 @@ def stale_runs(out: Path, entries: list[Entry], *, preset: str, steps: int | Non
                 if config:
                     found.append(f"{name} (another config: {config})")
                     continue
-            if record.get("data_digest", digest) != digest:
+            if digest is not None and record.get("data_digest", digest) != digest:
                 found.append(f"{name} (dataset {record['data_digest'][:12]}; --data is {digest[:12]})")
     return found
 
 
-def refuse_stale_runs(out: Path, entries: list[Entry], *, preset: str, steps: int | None, digest: str) -> None:
+def refuse_stale_runs(out: Path, entries: list[Entry], *, preset: str, steps: int | None,
+                      digest: str | None) -> None:  # fmt: skip
     """Before anything trains: a stale run would be skipped as finished and reported beside the new ones."""
     stale = stale_runs(out, entries, preset=preset, steps=steps, digest=digest)
     if stale:

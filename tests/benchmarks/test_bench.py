@@ -215,6 +215,9 @@ def test_a_suite_refuses_to_start_beside_a_run_this_code_would_not_reproduce(dat
     assert not (out / "runs" / "fiptr" / "seed1").exists()  # refused before the first new run
     with pytest.raises(ValueError, match=why):  # seed 0 is not the command's, but the report would average it
         run_suite(suite, preset="tiny", out=out, data=data, steps=2, seeds=2, first_seed=1, progress=False)
+    with pytest.raises(ValueError, match=why):  # without --data: refused before OUT/data is generated for nothing
+        run_suite(suite, preset="tiny", out=out, steps=2, progress=False)
+    assert not (out / "data").exists()
     assert [r["seed"] for r in run_suite(suite, preset="tiny", out=out, data=data, progress=False,
                                          only=("static",))] == [None, 0]  # fmt: skip  # fiptr not the command's
     write_json_atomic(static, {**first[0], "data_digest": "f" * 64})

@@ -12,7 +12,7 @@ from pathlib import Path
 from benchmarks.records import METRIC_KEYS, mean_std
 from benchmarks.reports import table_values
 from benchmarks.suites import BRANCHES, MATCHING, PREDICTOR, SHARED, Suite
-from benchmarks.verdicts import ALPHA, MARKS, _budget, entry_records, suite_entry, verdict
+from benchmarks.verdicts import ALPHA, MARKS, budget, entry_records, suite_entry, verdict
 
 # (paper table, suite, entry, what the row changes); the first row is the default model
 ROWS: tuple[tuple[str, Suite, str, str], ...] = (
@@ -81,7 +81,7 @@ def ablation_lines(results: Path, preset: str) -> list[str]:
                 f"{MARKS[verdict(column[k], [d[k] for d in default])]}"
                 for k in VPQ
             )
-        lines.append(f"| {table} | {text} | {len(runs)} | {_budget(records)} | {' | '.join(cells)} | {delta} | "
+        lines.append(f"| {table} | {text} | {len(runs)} | {budget(records)} | {' | '.join(cells)} | {delta} | "
                      f"{paper} |")  # fmt: skip
     return lines
 

@@ -21,7 +21,7 @@ from benchmarks.records import METRIC_TITLES
 from benchmarks.reports import table_values
 from benchmarks.scenarios import samples_of, scenario_order, scenario_scores
 from benchmarks.suites import BRANCHES, ENCODERS, MAIN, MATCHING, PREDICTOR, SHARED, Suite
-from benchmarks.verdicts import ALPHA, MARKS, _budget, _is_reference, _spread, entry_records, verdict
+from benchmarks.verdicts import ALPHA, MARKS, budget, entry_records, is_reference, spread, verdict
 from simdata.storage import write_text_atomic
 
 VPQ = ("vpq_near", "vpq_far")
@@ -93,18 +93,18 @@ def claim_row(claim: Claim, results: Path, preset: str) -> str:
         missing = " and ".join(e for e, r in ((claim.better, a), (claim.worse, b)) if not r)
         return f"| {claim.text} | `{claim.better}` vs `{claim.worse}` | – | – | not run ({missing}) |"
     values_a, values_b = [table_values(r) for r in a], [table_values(r) for r in b]
-    exact = (_is_reference(a), _is_reference(b))
+    exact = (is_reference(a), is_reference(b))
     cells = []
     for key in claim.metrics:
         va, vb = [v[key] for v in values_a], [v[key] for v in values_b]
         diff = statistics.fmean(va) - statistics.fmean(vb)
-        cells.append(f"{METRIC_TITLES[key]} {diff:+.1f} (± {_spread(va)} / {_spread(vb)}): {verdict(va, vb, exact)}")
+        cells.append(f"{METRIC_TITLES[key]} {diff:+.1f} (± {spread(va)} / {spread(vb)}): {verdict(va, vb, exact)}")
     digests = {r.get("data_digest") for r in a + b}
-    budget_a, budget_b = _budget(a), _budget(b)
+    budget_a, budget_b = budget(a), budget(b)
     # a reference predictor has no budget ("–"): the row gives the trained side's
-    budget = budget_a if budget_b in (budget_a, "–") else budget_b if budget_a == "–" else f"{budget_a} vs {budget_b}"
+    shown = budget_a if budget_b in (budget_a, "–") else budget_b if budget_a == "–" else f"{budget_a} vs {budget_b}"
     note = "; datasets differ" if len(digests) > 1 else ""
-    return (f"| {claim.text} | `{claim.better}` vs `{claim.worse}` | {len(a)} / {len(b)} | {budget}{note} | "
+    return (f"| {claim.text} | `{claim.better}` vs `{claim.worse}` | {len(a)} / {len(b)} | {shown}{note} | "
             f"{'<br>'.join(cells)} |")  # fmt: skip
 
 

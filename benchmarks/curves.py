@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import bisect
-import json
 import math
 import statistics
 from collections.abc import Mapping, Sequence
@@ -21,6 +20,7 @@ import numpy as np
 
 from benchmarks.records import METRIC_TITLES, trained_in, training_clock
 from fiptr.charts import lines
+from fiptr.metrics_log import METRICS, read_metrics
 from simdata.show import write_png
 from simdata.storage import write_text_atomic
 
@@ -30,7 +30,7 @@ SMOOTH_STEPS = 250  # the training loss is a mean over this many steps back: one
 def read_curve(run: Path) -> dict[str, Any]:
     """metrics.jsonl -> {"train": [step rows], "val": [validation rows], "stopped": row or None, "minutes" (of
     training in all), "val_minutes" (the training minutes at each validation)}."""
-    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    rows = read_metrics(run)
     train = [r for r in rows if "grad_norm" in r]
     clock = [s / 60 for s in training_clock(train)]
     steps = [r["step"] for r in train]
@@ -48,7 +48,7 @@ def suite_curves(out: Path, records: Sequence[Mapping[str, Any]]) -> dict[str, l
         if r.get("seed") is None:
             continue
         run = trained_in(out, r)
-        if (run / "metrics.jsonl").is_file():
+        if (run / METRICS).is_file():
             curves.setdefault(r["entry"], []).append(read_curve(run))
     return curves
 
@@ -164,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("runs", type=Path, nargs="+", help="fiptr train folders (with metrics.jsonl)")
     p.add_argument("--out", type=Path, required=True, help="folder for curves.png and CURVES.md")
     args = p.parse_args(argv)
-    missing = [str(r) for r in args.runs if not (r / "metrics.jsonl").is_file()]
+    missing = [str(r) for r in args.runs if not (r / METRICS).is_file()]
     if missing:
         p.error(f"no metrics.jsonl in {', '.join(missing)}")
     curves = {run.name: read_curve(run) for run in args.runs}

@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from benchmarks.records import METRIC_TITLES, RECORD, load_record, trained_in
+from fiptr.metrics_log import METRICS
 from simdata.show import write_png
 
 # matplotlib's tab10 (RGB): distinct on white, where golden-angle hues put the 6th line beside the 1st
@@ -143,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", type=Path, help="the dataset, for the qualitative pictures")
     parser.add_argument("--samples", type=int, default=3)
     args = parser.parse_args(argv)
-    if (args.dir / "metrics.jsonl").is_file():
+    if (args.dir / METRICS).is_file():
         for picture in write_curves({args.dir.resolve().name: read_curve(args.dir)}, args.dir / "curves"):
             print(f"wrote {picture}")
         return 0

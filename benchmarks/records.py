@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any, TypedDict
 
 from benchmarks.suites import Entry, Suite
+from fiptr.metrics_log import read_metrics
 
 RECORD = "record.json"
 METRIC_KEYS = ("iou_near", "iou_far", "vpq_near", "vpq_far")
@@ -140,13 +141,12 @@ def training_clock(rows: list[Mapping[str, Any]]) -> list[float]:
 def training_seconds(run: Path) -> float:
     """Seconds the run in folder `run` trained, over all its sessions (a resumed run's own wall time would miss the
     earlier ones)."""
-    rows = [r for r in map(json.loads, (run / "metrics.jsonl").read_text().splitlines()) if "elapsed_s" in r]
+    rows = [r for r in read_metrics(run) if "elapsed_s" in r]
     return (training_clock(rows) or [0.0])[-1]
 
 
 def last_samples_per_s(run: Path) -> float | None:
-    lines = (run / "metrics.jsonl").read_text().splitlines()
-    rows = [r for r in map(json.loads, lines) if "samples_per_s" in r]  # training steps, not validations
+    rows = [r for r in read_metrics(run) if "samples_per_s" in r]  # training steps, not validations
     return rows[-1]["samples_per_s"] if rows else None
 
 

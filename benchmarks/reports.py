@@ -9,6 +9,7 @@ from typing import Any
 
 from benchmarks.records import METRIC_KEYS, RunRecord, trained_in, training_seconds
 from benchmarks.suites import Suite
+from fiptr.metrics_log import METRICS
 from simdata.storage import write_json_atomic, write_text_atomic
 
 
@@ -56,7 +57,7 @@ def with_training_seconds(out: Path, record: RunRecord) -> RunRecord:
     """`record` with train_seconds read again from its run's metrics.jsonl where that is there, so that a fix to
     the training clock (benchmarks.records.training_clock) reaches runs recorded before it."""
     run = trained_in(out, record) if record.get("seed") is not None else None
-    seconds = training_seconds(run) if run is not None and (run / "metrics.jsonl").is_file() else 0.0
+    seconds = training_seconds(run) if run is not None and (run / METRICS).is_file() else 0.0
     return {**record, "train_seconds": seconds} if seconds > 0 else record
 
 

@@ -23,8 +23,8 @@ def verdict(better: list[float], worse: list[float], exact: tuple[bool, bool] = 
     if any(len(v) < 2 and not e for v, e in zip(sides, exact)):
         return "one seed"
     diff = statistics.fmean(better) - statistics.fmean(worse)
-    spread = [0.0 if e else statistics.variance(v) for v, e in zip(sides, exact)]
-    if spread[0] == spread[1] == 0.0:
+    variances = [0.0 if e else statistics.variance(v) for v, e in zip(sides, exact)]
+    if variances[0] == variances[1] == 0.0:
         p = 0.0 if diff != 0 else 1.0  # no spread at all: any difference is exact
     elif any(exact):
         sample, fixed = (worse, better) if exact[0] else (better, worse)
@@ -47,19 +47,19 @@ def entry_records(results: Path, preset: str, suite: Suite, entry: str) -> list[
     return [load_record(p) for p in record_paths(results / f"{preset}-{suite.name}", suite_entry(suite, entry))]
 
 
-def _spread(values: list[float]) -> str:
+def spread(values: list[float]) -> str:
     return f"{statistics.stdev(values):.1f}" if len(values) > 1 else "–"
 
 
-def _is_reference(records: list[RunRecord]) -> bool:
+def is_reference(records: list[RunRecord]) -> bool:
     """A reference predictor's records (static, constant velocity): one exact score, no seeds, no budget."""
     return bool(records[0].get("reference"))
 
 
-def _budget(records: list[RunRecord]) -> str:
+def budget(records: list[RunRecord]) -> str:
     """Training steps and model revision (a record without one predates revision 2), e.g. '1,000 (rev. 1)'; '–'
     for a reference predictor."""
-    if _is_reference(records):
+    if is_reference(records):
         return "–"
     found = sorted({(r["config"]["train"]["steps"], r.get("model_revision", 1)) for r in records if "config" in r})
     return " / ".join(f"{steps:,} (rev. {rev})" for steps, rev in found) or "?"

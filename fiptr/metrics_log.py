@@ -6,12 +6,53 @@ scalar under "train/" or "val/", and a prediction picture per validation), which
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from simdata.storage import write_text_atomic
+
+METRICS = "metrics.jsonl"
 TENSORBOARD_DIR = "tensorboard"
+
+
+def read_metrics(run_dir: Path) -> list[dict[str, Any]]:
+    """The records of run_dir/metrics.jsonl in the order logged. A last line cut short (a run killed while it
+    wrote, or one still writing) is left out; a broken line before it is a ValueError naming file and line."""
+    path = Path(run_dir) / METRICS
+    lines = path.read_text().splitlines()
+    records = []
+    for number, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError as e:
+            if number == len(lines):
+                break
+            raise ValueError(f"{path}: line {number} is not a JSON record ({e.msg})") from None
+        if not isinstance(record, dict):
+            raise ValueError(f"{path}: line {number} is {type(record).__name__}, expected a JSON object")
+        records.append(record)
+    return records
+
+
+def truncate_metrics(path: Path, step: int) -> None:
+    """Drop the records after `step` (those of a killed run past its last checkpoint), so that a resumed run
+    logs every step once; rewritten under a temporary name, then renamed."""
+    if not path.exists():
+        return
+    kept = [line for line in path.read_text().splitlines(keepends=True) if _record_step(line) <= step]
+    write_text_atomic(path, "".join(kept))
+
+
+def _record_step(line: str) -> float:
+    try:
+        return float(json.loads(line)["step"])
+    except (ValueError, KeyError, TypeError):
+        return math.inf  # a line cut short by the kill
 
 
 def require_tensorboard() -> None:

@@ -12,7 +12,6 @@ the run matches one process with batch N x batch_size. Rank 0 alone validates, l
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import time
 from collections.abc import Iterator
@@ -29,7 +28,7 @@ from fiptr import distributed
 from fiptr.checkpoint import CHECKPOINT, check_resumable, load_checkpoint, save_checkpoint
 from fiptr.config import RunConfig
 from fiptr.evaluate import evaluate_model, model_predictor
-from fiptr.metrics_log import MetricsLog, tensorboard_writer
+from fiptr.metrics_log import METRICS, MetricsLog, tensorboard_writer, truncate_metrics
 from fiptr.model import MODEL_REVISION
 from fiptr.model.family import Criterion, InstancePredictionModel, ModelFamily
 from fiptr.models import family_of
@@ -39,10 +38,9 @@ from simdata.config import DatasetConfig, to_dict
 from simdata.dataset import SimBEVDataset, collate, to_device
 from simdata.datasets import open_dataset
 from simdata.lock import folder_lock
-from simdata.storage import DatasetError, write_text_atomic
+from simdata.storage import DatasetError
 
 ModuleT = TypeVar("ModuleT", bound=nn.Module)
-METRICS = "metrics.jsonl"
 
 
 class StepSampler(Sampler[int]):
@@ -304,22 +302,6 @@ def validate_and_save(model: InstancePredictionModel, val: SimBEVDataset, run: R
              "bf16": amp}  # fmt: skip
     save_checkpoint(ckpt_path, state)
     return result
-
-
-def truncate_metrics(path: Path, step: int) -> None:
-    """Drop the records after `step` (those of a killed run past its last checkpoint), so that a resumed run
-    logs every step once; rewritten under a temporary name, then renamed."""
-    if not path.exists():
-        return
-    kept = [line for line in path.read_text().splitlines(keepends=True) if _record_step(line) <= step]
-    write_text_atomic(path, "".join(kept))
-
-
-def _record_step(line: str) -> float:
-    try:
-        return float(json.loads(line)["step"])
-    except (ValueError, KeyError, TypeError):
-        return math.inf  # a line cut short by the kill
 
 
 def _scores(result: dict[str, Any]) -> dict[str, Any]:

@@ -63,12 +63,15 @@ def lines(title: str, series: dict[str, tuple[list[float], list[float]]], top: f
     img = panel(title)
     x0, y0, x1, y1 = BOX
     _y_axis(img, top, bottom)
-    every = [x for xs, _ in series.values() for x in xs] or [0.0, 1.0]
-    lo, hi = min(every), max(every)
     xs = ticks if ticks is not None else next(iter(series.values()))[0]
+    # the x axis spans the lines, the ticks and the marks; one x alone (a single validation) gets a unit width
+    every = [x for sx, _ in series.values() for x in sx] + list(xs) + list((marks or {}).values()) or [0.0]
+    lo, hi = min(every), max(every)
+    if hi - lo < 1e-9:
+        lo, hi = lo - 0.5, hi + 0.5
 
     def px(x: float) -> int:
-        return int(x0 + (x1 - x0) * (x - lo) / max(hi - lo, 1e-9))
+        return int(x0 + (x1 - x0) * (x - lo) / (hi - lo))
 
     for x in xs:
         cv2.putText(img, f"{x:g}", (px(x) - 8, y1 + 13), FONT, 0.28, (90, 90, 90), 1, cv2.LINE_AA)
@@ -80,5 +83,7 @@ def lines(title: str, series: dict[str, tuple[list[float], list[float]]], top: f
         share = [min(max((y - bottom) / max(top - bottom, 1e-9), 0), 1) for y in ys]
         pts = np.array([(px(x), int(y1 - (y1 - y0) * v)) for x, v in zip(sx, share)], np.int32)
         cv2.polylines(img, [pts], False, colour, 2, cv2.LINE_AA)
+        if len(pts) == 1:  # a line of one point draws nothing
+            cv2.circle(img, tuple(int(v) for v in pts[0]), 3, colour, -1, cv2.LINE_AA)
         cv2.putText(img, name, (x1 - 90, y0 + 12 + 11 * k), FONT, 0.32, colour, 1, cv2.LINE_AA)
     return img

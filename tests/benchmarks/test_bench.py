@@ -21,6 +21,18 @@ from simdata.config import DATA_PRESETS
 from simdata.storage import dataset_digest, read_manifest, write_json_atomic
 
 
+@pytest.fixture(autouse=True)
+def opencv_charts():
+    """The suites here draw their charts with the OpenCV fallback: the matplotlib charts have tests of their own
+    (test_plots, test_scenarios), and drawing them after each of the tiny suite's 23 records took a quarter of its
+    time. A MonkeyPatch of its own: the tests' monkeypatch.undo() leaves it in place."""
+    from benchmarks import figures
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(figures, "have_matplotlib", lambda: False)
+        yield
+
+
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     from simdata.generate import generate_dataset

@@ -7,7 +7,7 @@ import json
 import os
 import platform
 import statistics
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypedDict
 
@@ -119,7 +119,7 @@ def reused_record(entry: Entry, path: Path, found: RunRecord, *, root: Path) -> 
 PAUSE_FACTOR, PAUSE_MIN_S = 20.0, 600.0  # slower than the run's median by this (contention: 5-10x) and this long
 
 
-def training_clock(rows: list[Mapping[str, Any]]) -> list[float]:
+def training_clock(rows: Sequence[Mapping[str, Any]]) -> list[float]:
     """Seconds trained by each row (in order) of a run's metrics rows that have "elapsed_s" and "step", over all its
     sessions: elapsed_s restarts at each --resume, so a session's clock starts from where the previous one ended.
     An interval between rows whose steps took over PAUSE_FACTOR times the run's median and that lasted over

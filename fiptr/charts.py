@@ -63,7 +63,9 @@ def lines(title: str, series: dict[str, tuple[list[float], list[float]]], top: f
     img = panel(title)
     x0, y0, x1, y1 = BOX
     _y_axis(img, top, bottom)
-    xs = ticks if ticks is not None else next(iter(series.values()))[0]
+    # a NaN (a diverged run's loss, a validation without one) has no place on the axis: its point is left out
+    series = {name: _finite(sx, ys) for name, (sx, ys) in series.items()}
+    xs = ticks if ticks is not None else next(iter(series.values()), ([], []))[0]
     # the x axis spans the lines, the ticks and the marks; one x alone (a single validation) gets a unit width
     every = [x for sx, _ in series.values() for x in sx] + list(xs) + list((marks or {}).values()) or [0.0]
     lo, hi = min(every), max(every)
@@ -81,9 +83,15 @@ def lines(title: str, series: dict[str, tuple[list[float], list[float]]], top: f
     for k, (name, (sx, ys)) in enumerate(series.items()):
         colour = SERIES[k % len(SERIES)]
         share = [min(max((y - bottom) / max(top - bottom, 1e-9), 0), 1) for y in ys]
-        pts = np.array([(px(x), int(y1 - (y1 - y0) * v)) for x, v in zip(sx, share)], np.int32)
-        cv2.polylines(img, [pts], False, colour, 2, cv2.LINE_AA)
-        if len(pts) == 1:  # a line of one point draws nothing
-            cv2.circle(img, tuple(int(v) for v in pts[0]), 3, colour, -1, cv2.LINE_AA)
+        pts = np.array([(px(x), int(y1 - (y1 - y0) * v)) for x, v in zip(sx, share)], np.int32).reshape(-1, 2)
+        if len(pts) > 1:
+            cv2.polylines(img, [pts], False, colour, 2, cv2.LINE_AA)
+        elif len(pts) == 1:  # a line of one point would draw nothing
+            cv2.circle(img, (int(pts[0, 0]), int(pts[0, 1])), 3, colour, -1, cv2.LINE_AA)
         cv2.putText(img, name, (x1 - 90, y0 + 12 + 11 * k), FONT, 0.32, colour, 1, cv2.LINE_AA)
     return img
+
+
+def _finite(xs: list[float], ys: list[float]) -> tuple[list[float], list[float]]:
+    kept = [(x, y) for x, y in zip(xs, ys) if np.isfinite(x) and np.isfinite(y)]
+    return [x for x, _ in kept], [y for _, y in kept]

@@ -19,10 +19,12 @@ TENSORBOARD_DIR = "tensorboard"
 
 
 def read_metrics(run_dir: Path) -> list[dict[str, Any]]:
-    """The records of run_dir/metrics.jsonl in the order logged. A last line cut short (a run killed while it
-    wrote, or one still writing) is left out; a broken line before it is a ValueError naming file and line."""
+    """The records of run_dir/metrics.jsonl in the order logged. A last line cut short (no newline yet: a run
+    killed while it wrote, or one still writing) is left out; any other broken line is a ValueError naming file
+    and line."""
     path = Path(run_dir) / METRICS
-    lines = path.read_text().splitlines()
+    text = path.read_text()
+    lines = text.splitlines()
     records = []
     for number, line in enumerate(lines, 1):
         if not line.strip():
@@ -30,7 +32,7 @@ def read_metrics(run_dir: Path) -> list[dict[str, Any]]:
         try:
             record = json.loads(line)
         except json.JSONDecodeError as e:
-            if number == len(lines):
+            if number == len(lines) and not text.endswith("\n"):  # MetricsLog writes a record and its newline at once
                 break
             raise ValueError(f"{path}: line {number} is not a JSON record ({e.msg})") from None
         if not isinstance(record, dict):

@@ -32,7 +32,16 @@ def test_ticks_beyond_the_lines_widen_the_axis_instead_of_leaving_the_picture():
 def test_one_validation_at_a_tick_of_zero_draws():
     # a suite's first record: one validation at 0.03 training minutes, the minute ticks [0]
     img = lines("t", {"a": ([0.034], [3.3])}, top=100.0, ticks=[0.0])
-    assert img.shape == (SIZE[1], SIZE[0], 3)
+    assert abs(columns_of(img, SERIES[0]).mean() - BOX[2]) <= 3  # its dot at the right end of 0..0.034
     img = lines("t", {"a": ([2.0], [40.0])}, top=100.0)  # one x, no other: a unit-wide axis around it
     cols = columns_of(img, SERIES[0])
     assert cols.size and abs(cols.mean() - (BOX[0] + BOX[2]) / 2) <= 3
+
+
+def test_marks_widen_the_axis_and_points_without_a_finite_value_are_left_out():
+    nan = float("nan")
+    img = lines("t", {"a": ([0.0, 5.0, 10.0], [50.0, nan, 50.0])}, top=100.0, marks={"end": 20.0})
+    cols = columns_of(img, SERIES[0])
+    assert abs(cols.min() - BOX[0]) <= 1 and abs(cols.max() - (BOX[0] + BOX[2]) / 2) <= 2
+    assert lines("t", {"a": ([1.0], [nan])}, top=100.0).shape == (SIZE[1], SIZE[0], 3)  # nothing left to draw
+    assert lines("t", {}, top=100.0).shape == (SIZE[1], SIZE[0], 3)

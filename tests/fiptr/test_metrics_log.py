@@ -28,10 +28,12 @@ def test_a_last_line_cut_short_by_a_kill_is_left_out(tmp_path):
     assert read_metrics(tmp_path) == [{"step": 10, "loss": 2.5}]
 
 
-@pytest.mark.parametrize("bad, expected", [('{"step": 1', "line 2 is not a JSON record"),
-                                           ("[1, 2]", "line 2 is list, expected a JSON object")])  # fmt: skip
-def test_a_broken_line_before_the_last_names_the_file_and_line(tmp_path, bad, expected):
-    (tmp_path / METRICS).write_text(f'{{"step": 0}}\n{bad}\n{{"step": 2}}\n')
+@pytest.mark.parametrize("text, expected", [('{"step": 0}\n{"step": 1\n{"step": 2}\n', "line 2 is not a JSON record"),
+                                            ('{"step": 0}\n[1, 2]\n', "line 2 is list, expected a JSON object"),
+                                            ('{"step": 0}\n{"step": 1\n', "line 2 is not a JSON record")])  # fmt: skip
+def test_a_broken_line_not_cut_short_names_the_file_and_line(tmp_path, text, expected):
+    # the last case: a broken last line that ends in a newline was written whole, so it is not a kill's
+    (tmp_path / METRICS).write_text(text)
     with pytest.raises(ValueError, match=expected) as e:
         read_metrics(tmp_path)
     assert str(tmp_path / METRICS) in str(e.value)

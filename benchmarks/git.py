@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from benchmarks.records import RECORD
+from benchmarks.runner import RUN_CONFIG
 from fiptr.errors import ChildFailed
 from fiptr.metrics_log import METRICS
 
@@ -21,7 +22,7 @@ def git_commit(out: Path, message: str) -> None:
         return
     records = list(out.glob(f"runs/**/{RECORD}"))
     # finished runs' curves (not a running one's) and the run configs their records' commands name
-    curves = [record.parent / name for record in records for name in (METRICS, "run.json")]
+    curves = [record.parent / name for record in records for name in (METRICS, RUN_CONFIG)]
     found = [out / "results.json", out / "RESULTS.md", *out.glob("*.png"), *out.glob("*.svg"), *records, *curves]
     found += refresh_results_page(out)
     paths = [os.path.relpath(p, out) for p in found if p.exists()]

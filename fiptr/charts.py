@@ -67,7 +67,7 @@ def lines(title: str, series: dict[str, tuple[list[float], list[float]]], top: f
     series = {name: _finite(sx, ys) for name, (sx, ys) in series.items()}
     xs = ticks if ticks is not None else next(iter(series.values()), ([], []))[0]
     # the x axis spans the lines, the ticks and the marks; one x alone (a single validation) gets a unit width
-    every = [x for sx, _ in series.values() for x in sx] + list(xs) + list((marks or {}).values()) or [0.0]
+    every = [x for sx, _ in series.values() for x in sx] + list(ticks or []) + list((marks or {}).values()) or [0.0]
     lo, hi = min(every), max(every)
     if hi - lo < 1e-9:
         lo, hi = lo - 0.5, hi + 0.5

@@ -38,8 +38,15 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:1, ...")
     p.add_argument("--commit", action="store_true", help="git-commit records and reports as runs finish")
     p.add_argument("--only", nargs="+", default=(), metavar="ENTRY", help="run only these entries of the suite")
-    p.add_argument(
+    nothing = p.add_mutually_exclusive_group()
+    nothing.add_argument(
         "--report", action="store_true", help="run nothing: rebuild the reports from the finished runs (after --only)"
+    )
+    nothing.add_argument(
+        "--status",
+        action="store_true",
+        help="run nothing: show where each run of the suite (its --seeds, --steps, --only) stands and the training "
+        "time left",
     )
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--debug", action="store_true", help="show the traceback of a failure, not its one line")
@@ -57,8 +64,10 @@ def run(args: argparse.Namespace, parser: ArgumentParser) -> int:
             read_manifest(args.data)
         except DatasetError as e:
             fail(parser, f"--data: {e}")
-    on_record = partial(git_commit, args.out) if args.commit else None
     suite = SUITES[args.suite]
+    if args.status:
+        return print_status(args, parser)
+    on_record = partial(git_commit, args.out) if args.commit else None
     common = {"preset": args.preset, "out": args.out, "data": args.data, "progress": not args.quiet,
               "report_only": args.report, "on_record": on_record}  # fmt: skip
     if suite is SPEED:
@@ -68,6 +77,30 @@ def run(args: argparse.Namespace, parser: ArgumentParser) -> int:
                             steps=args.steps, only=tuple(args.only), **common)  # fmt: skip
     print((args.out / "RESULTS.md").read_text())
     print(f"{len(records)} runs; results in {args.out / 'results.json'}")
+    return 0
+
+
+def print_status(args: argparse.Namespace, parser: ArgumentParser) -> int:
+    from dataclasses import replace
+
+    from benchmarks.records import require_runs
+    from benchmarks.status import status_report, suite_status
+    from simdata.storage import dataset_digest, read_manifest
+
+    suite = SUITES[args.suite]
+    if suite is SPEED:
+        fail(parser, "--status: the speed suite measures, it trains nothing; --status is for the training suites")
+    require_runs(args.out, flag="--status")
+    unknown = sorted(set(args.only) - {e.name for e in suite.entries})
+    if unknown:
+        fail(parser, f"--only: suite {suite.name} has no entry {unknown[0]!r}")
+    if args.only:
+        suite = replace(suite, entries=tuple(e for e in suite.entries if e.name in args.only))
+    digest = dataset_digest(read_manifest(args.data)) if args.data is not None else None
+    runs = suite_status(args.out, suite, preset=args.preset, seeds=args.seeds or suite.seeds,
+                        steps=args.steps or suite.steps, device=args.device, digest=digest)  # fmt: skip
+    print(f"{suite.name} in {args.out} (preset {args.preset}):\n")
+    print(status_report(runs), end="")
     return 0
 
 

@@ -51,10 +51,10 @@ class RunRecord(TypedDict, total=False):
     reused_from: str
 
 
-def require_runs(out: Path) -> None:
-    """`--report` rebuilds reports from a suite folder's runs: refuse a folder that has none (a typo)."""
+def require_runs(out: Path, flag: str = "--report") -> None:
+    """`--report` and `--status` read a suite folder's runs: refuse a folder that has none (a typo)."""
     if not (Path(out) / "runs").is_dir():
-        raise ValueError(f"--report: {out} holds no suite runs (no {Path(out) / 'runs'})")
+        raise ValueError(f"{flag}: {out} holds no suite runs (no {Path(out) / 'runs'})")
 
 
 def run_dir(out: Path, entry: Entry, seed: int | None) -> Path:

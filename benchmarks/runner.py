@@ -117,30 +117,36 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
 def stale_runs(out: Path, entries: list[Entry], *, preset: str, steps: int | None,
                digest: str | None) -> list[str]:  # fmt: skip
     """The finished runs of `entries` in `out` (every seed on disk, since the reports average them all) that this
-    command would not train, each as 'FOLDER (why)': a trained run of another model revision (a record without
-    one predates revision 2) or of another config (steps included: `entry.run_config(preset, seed, steps)`), or,
-    unless `digest` is None, any run scored on a dataset of another digest (records that predate digests are
-    taken as they are)."""
-    from fiptr.checkpoint import config_difference
-    from fiptr.model import MODEL_REVISION
-
+    command would not train, each as 'FOLDER (why)' (`stale_reason`)."""
     found = []
     for entry in entries:
         for path in record_paths(out, entry):
-            record, name = load_record(path), path.parent.relative_to(out).as_posix()
-            revision = record.get("model_revision", 1)
-            if entry.trained and revision != MODEL_REVISION:
-                found.append(f"{name} (model revision {revision}; this code trains revision {MODEL_REVISION})")
-                continue
-            if entry.trained:
-                seed = int(path.parent.name[len("seed") :])
-                config = config_difference(record.get("config"), entry.run_config(preset, seed, steps))
-                if config:
-                    found.append(f"{name} (another config: {config})")
-                    continue
-            if digest is not None and record.get("data_digest", digest) != digest:
-                found.append(f"{name} (dataset {record['data_digest'][:12]}; --data is {digest[:12]})")
+            why = stale_reason(entry, load_record(path), path, preset=preset, steps=steps, digest=digest)
+            if why is not None:
+                found.append(f"{path.parent.relative_to(out).as_posix()} ({why})")
     return found
+
+
+def stale_reason(entry: Entry, record: RunRecord, path: Path, *, preset: str, steps: int | None,
+                 digest: str | None) -> str | None:  # fmt: skip
+    """Why this command would not train the run of `record` (at `path`), or None: a trained run of another model
+    revision (a record without one predates revision 2) or of another config (steps included:
+    `entry.run_config(preset, seed, steps)`), or, unless `digest` is None, any run scored on a dataset of another
+    digest (records that predate digests are taken as they are)."""
+    from fiptr.checkpoint import config_difference
+    from fiptr.model import MODEL_REVISION
+
+    revision = record.get("model_revision", 1)
+    if entry.trained and revision != MODEL_REVISION:
+        return f"model revision {revision}; this code trains revision {MODEL_REVISION}"
+    if entry.trained:
+        seed = int(path.parent.name[len("seed") :])
+        config = config_difference(record.get("config"), entry.run_config(preset, seed, steps))
+        if config:
+            return f"another config: {config}"
+    if digest is not None and record.get("data_digest", digest) != digest:
+        return f"dataset {record['data_digest'][:12]}; --data is {digest[:12]}"
+    return None
 
 
 def refuse_stale_runs(out: Path, entries: list[Entry], *, preset: str, steps: int | None,

@@ -84,16 +84,17 @@ def print_status(args: argparse.Namespace, parser: ArgumentParser) -> int:
     from dataclasses import replace
 
     from benchmarks.records import require_runs
+    from benchmarks.runner import check_only
     from benchmarks.status import status_report, suite_status
     from simdata.storage import dataset_digest, read_manifest
 
     suite = SUITES[args.suite]
     if suite is SPEED:
         fail(parser, "--status: the speed suite measures, it trains nothing; --status is for the training suites")
+    if args.first_seed:
+        fail(parser, "--status shows every seed of the suite; drop --first-seed")
     require_runs(args.out, flag="--status")
-    unknown = sorted(set(args.only) - {e.name for e in suite.entries})
-    if unknown:
-        fail(parser, f"--only: suite {suite.name} has no entry {unknown[0]!r}")
+    check_only(suite, tuple(args.only))
     if args.only:
         suite = replace(suite, entries=tuple(e for e in suite.entries if e.name in args.only))
     digest = dataset_digest(read_manifest(args.data)) if args.data is not None else None

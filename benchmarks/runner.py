@@ -62,10 +62,7 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
         raise ValueError("the speed suite measures, it trains nothing: run it with benchmarks.speed_suite")
     if report_only:
         require_runs(out)
-    unknown = sorted(set(only) - {e.name for e in suite.entries})
-    if unknown:
-        raise ValueError(f"--only: suite {suite.name} has no entry {unknown[0]!r}; its entries: "
-                         f"{', '.join(e.name for e in suite.entries)}")  # fmt: skip
+    check_only(suite, only)
     seeds = seeds or suite.seeds
     if not 0 <= first_seed < seeds:
         raise ValueError(f"--first-seed {first_seed}: expected 0 to {seeds - 1} (--seeds {seeds} trains seeds 0 to "
@@ -114,6 +111,13 @@ def run_suite(suite: Suite, *, preset: str, out: Path, data: Path | None = None,
     return records
 
 
+def check_only(suite: Suite, only: tuple[str, ...]) -> None:
+    unknown = sorted(set(only) - {e.name for e in suite.entries})
+    if unknown:
+        raise ValueError(f"--only: suite {suite.name} has no entry {unknown[0]!r}; its entries: "
+                         f"{', '.join(e.name for e in suite.entries)}")  # fmt: skip
+
+
 def stale_runs(out: Path, entries: list[Entry], *, preset: str, steps: int | None,
                digest: str | None) -> list[str]:  # fmt: skip
     """The finished runs of `entries` in `out` (every seed on disk, since the reports average them all) that this
@@ -145,7 +149,7 @@ def stale_reason(entry: Entry, record: RunRecord, path: Path, *, preset: str, st
         if config:
             return f"another config: {config}"
     if digest is not None and record.get("data_digest", digest) != digest:
-        return f"dataset {record['data_digest'][:12]}; --data is {digest[:12]}"
+        return f"dataset {record['data_digest'][:12]}; this command's is {digest[:12]}"
     return None
 
 

@@ -233,8 +233,9 @@ def test_a_suite_refuses_to_start_beside_a_run_this_code_would_not_reproduce(dat
     assert [r["seed"] for r in run_suite(suite, preset="tiny", out=out, data=data, progress=False,
                                          only=("static",))] == [None, 0]  # fmt: skip  # fiptr not the command's
     write_json_atomic(static, {**first[0], "data_digest": "f" * 64})
-    with pytest.raises(ValueError, match=rf"2 finished run\(s\) .*: runs/static \(dataset ffffffffffff; --data is "
-                                         rf"{dataset_digest(read_manifest(data))[:12]}\); {why}"):  # fmt: skip
+    ours = dataset_digest(read_manifest(data))[:12]
+    with pytest.raises(ValueError, match=rf"2 finished run\(s\) .*: runs/static \(dataset ffffffffffff; this "
+                                         rf"command's is {ours}\); {why}"):  # fmt: skip
         run_suite(suite, preset="tiny", out=out, data=data, steps=2, progress=False)
     assert len(run_suite(suite, preset="tiny", out=out, progress=False, report_only=True)) == 2  # as they are
     write_json_atomic(static, first[0])

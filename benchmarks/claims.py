@@ -17,11 +17,21 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from benchmarks.records import METRIC_TITLES
+from benchmarks.records import METRIC_TITLES, RunRecord
 from benchmarks.reports import table_values
 from benchmarks.scenarios import samples_of, scenario_order, scenario_scores
 from benchmarks.suites import BRANCHES, ENCODERS, MAIN, MATCHING, PREDICTOR, SHARED, Suite
-from benchmarks.verdicts import ALPHA, MARKS, budget, entry_records, is_reference, spread, verdict
+from benchmarks.verdicts import (
+    ALPHA,
+    MARKS,
+    budget,
+    entry_records,
+    interval,
+    is_reference,
+    spread,
+    suite_entry,
+    verdict,
+)
 from simdata.storage import write_text_atomic
 
 VPQ = ("vpq_near", "vpq_far")
@@ -86,19 +96,41 @@ EXTRAPOLATIONS = {
 }
 
 
+@dataclass(frozen=True)
+class Difference:
+    """One metric of a claim: the difference of the means (points), each side's spread, the verdict, the 95 %
+    interval it tests (None with one seed), and the paper's difference where it has both rows."""
+
+    metric: str
+    value: float
+    spreads: tuple[str, str]
+    verdict: str
+    interval: tuple[float, float] | None
+    paper: float | None
+
+
+def claim_differences(claim: Claim, a: list[RunRecord], b: list[RunRecord]) -> list[Difference]:
+    """Per metric of `claim`, `a` (the records of claim.better) against `b` (claim.worse's)."""
+    values_a, values_b = [table_values(r) for r in a], [table_values(r) for r in b]
+    exact = (is_reference(a), is_reference(b))
+    papers = [suite_entry(claim.suite, name).paper for name in (claim.better, claim.worse)]
+    found = []
+    for key in claim.metrics:
+        va, vb = [v[key] for v in values_a], [v[key] for v in values_b]
+        paper = papers[0][key] - papers[1][key] if all(key in p for p in papers) else None
+        found.append(Difference(key, statistics.fmean(va) - statistics.fmean(vb), (spread(va), spread(vb)),
+                                verdict(va, vb, exact), interval(va, vb, exact), paper))  # fmt: skip
+    return found
+
+
 def claim_row(claim: Claim, results: Path, preset: str) -> str:
     """The claim's table row: per metric 'difference (spread better / worse): verdict'."""
     a, b = (entry_records(results, preset, claim.suite, e) for e in (claim.better, claim.worse))
     if not a or not b:
         missing = " and ".join(e for e, r in ((claim.better, a), (claim.worse, b)) if not r)
         return f"| {claim.text} | `{claim.better}` vs `{claim.worse}` | – | – | not run ({missing}) |"
-    values_a, values_b = [table_values(r) for r in a], [table_values(r) for r in b]
-    exact = (is_reference(a), is_reference(b))
-    cells = []
-    for key in claim.metrics:
-        va, vb = [v[key] for v in values_a], [v[key] for v in values_b]
-        diff = statistics.fmean(va) - statistics.fmean(vb)
-        cells.append(f"{METRIC_TITLES[key]} {diff:+.1f} (± {spread(va)} / {spread(vb)}): {verdict(va, vb, exact)}")
+    cells = [f"{METRIC_TITLES[d.metric]} {d.value:+.1f} (± {d.spreads[0]} / {d.spreads[1]}): {d.verdict}"
+             for d in claim_differences(claim, a, b)]  # fmt: skip
     digests = {r.get("data_digest") for r in a + b}
     budget_a, budget_b = budget(a), budget(b)
     # a reference predictor has no budget ("–"): the row gives the trained side's
@@ -146,7 +178,9 @@ def claims_report(results: Path, preset: str) -> str:
             "From the suites' records (`python -m benchmarks.claims`): per metric, the first entry's mean minus the "
             "second's in points, the seed spread (sample std) of each in brackets, and the verdict of Welch's "
             f"two-sided t-test over seeds at {ALPHA:.0%} (held: the first is ahead; did not hold: the second is).",
-            "", "| claim | entries | seeds | training steps (model revision) | difference (spread): verdict |",
+            "", f"![each claim's difference, with the {1 - ALPHA:.0%} interval its verdict tests, beside the "
+            "paper's](claims.png)", "",
+            "| claim | entries | seeds | training steps (model revision) | difference (spread): verdict |",
             "|---|---|---|---|---|"]  # fmt: skip
     beyond = ["", "## Beyond the paper", "",
               "A reference predictor's score is exact (no seeds): the other side's seeds are tested against it.", "",
@@ -166,6 +200,37 @@ def claims_path(results: Path, preset: str) -> Path:
     return results / f"{preset}-claims" / "RESULTS.md"
 
 
+def figure_stem(results: Path, preset: str) -> Path:
+    return results / f"{preset}-claims" / "claims"
+
+
+def figure_rows(results: Path, preset: str) -> tuple[list[tuple[str, list[Difference]]], int]:
+    """The claims picture's rows, every claim that has run (the paper's, then those beyond it), each its label and
+    differences ("(rev. 1)" after the label of one with a run of model revision 1), and the number of the paper's."""
+    rows: list[tuple[str, list[Difference]]] = []
+    for claims in (CLAIMS, BEYOND):
+        beyond = len(rows)  # the rows before BEYOND's
+        for c in claims:
+            a, b = (entry_records(results, preset, c.suite, e) for e in (c.better, c.worse))
+            if a and b:
+                label = c.text + (f" [{METRIC_TITLES[c.metrics[0]]}]" if c.metrics != VPQ else "")
+                label += " (rev. 1)" if any(r.get("model_revision", 1) == 1 for r in a + b if "config" in r) else ""
+                rows.append((label, claim_differences(c, a, b)))
+    return rows, beyond
+
+
+def write_claims_figure(results: Path, preset: str, stem: Path | None = None) -> list[Path]:
+    """claims.png and .svg beside the report, or at `stem` (benchmarks.figures.claims_figure of `figure_rows`); []
+    without matplotlib, or before any claim has run."""
+    from benchmarks.figures import claims_figure, have_matplotlib, save
+
+    rows, beyond = figure_rows(results, preset)
+    if not rows or not have_matplotlib():
+        return []
+    titles = (METRIC_TITLES[VPQ[0]], METRIC_TITLES[VPQ[1]])
+    return save(claims_figure(rows, titles, beyond), stem or figure_stem(results, preset))
+
+
 def write_claims(results: Path, preset: str, *, check: bool = False) -> bool:
     """Rewrite the claims report and the ablations' table beside it (benchmarks.ablation_table) where stale; with
     `check`, write nothing. True if either was (or is) stale."""
@@ -180,6 +245,8 @@ def write_claims(results: Path, preset: str, *, check: bool = False) -> bool:
         if not check:
             path.parent.mkdir(parents=True, exist_ok=True)
             write_text_atomic(path, text)
+    if not check and (stale or not figure_stem(results, preset).with_suffix(".png").exists()):
+        write_claims_figure(results, preset)  # drawn from what the report says: stale only with it
     return stale
 
 

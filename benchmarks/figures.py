@@ -20,6 +20,8 @@ from simdata.storage import write_bytes_atomic
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
+    from benchmarks.claims import Difference
+
 STYLE: dict[str, Any] = {"svg.fonttype": "none", "svg.hashsalt": "fiptr", "font.size": 9, "axes.spines.top": False,
          "axes.spines.right": False, "axes.grid": True, "grid.alpha": 0.3}  # fmt: skip
 
@@ -139,5 +141,56 @@ def minutes_figure(series: dict[str, dict[str, tuple[list[float], list[float]]]]
                 ax.plot(minutes, values, marker="o", markersize=3, label=name)
             ax.set(title=f"validation {titles[key]} (%)", xlabel="training minutes", ylim=(0, 100))
         legend_below(fig, axes[0], columns=3, row=0.07)
+        fig.tight_layout()
+    return fig
+
+
+VERDICT_COLOURS = {"held": "tab:green", "did not hold": "tab:red", "not separable from noise": "tab:grey",
+                   "one seed": "tab:grey"}  # fmt: skip
+
+
+def claims_figure(rows: list[tuple[str, list[Difference]]], titles: tuple[str, str], beyond: int) -> Figure:
+    """A panel per metric position (titles: the first and second metric of most claims): a row per claim (its
+    label, top to bottom; from row `beyond` on, the questions beyond the paper), its difference of the means in
+    points with the interval its verdict tests, coloured by the verdict (a hollow dot with one seed), and the
+    paper's difference on nuScenes as a cross; a paper's difference beyond the panel's range (which this
+    benchmark's differences set) is an arrow at its edge, with its value."""
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+
+    with style():
+        fig = Figure(figsize=(10.5, 1.3 + 0.27 * len(rows)))
+        axes = fig.subplots(1, 2, sharey=True)
+        for k, (ax, title) in enumerate(zip(axes, titles)):
+            ours = [x for _, ds in rows for x in (ds[k].value, *(ds[k].interval or ())) if math.isfinite(x)]
+            low, high = min([0.0, *ours]), max([0.0, *ours])
+            pad = 0.08 * (high - low or 1.0)
+            low, high = low - pad, high + pad
+            for y, (_, differences) in enumerate(rows):
+                d = differences[k]
+                colour = VERDICT_COLOURS[d.verdict]
+                if d.interval is not None:
+                    ax.plot(d.interval, (y, y), color=colour, linewidth=2, solid_capstyle="butt")
+                hollow = d.verdict == "one seed"
+                ax.plot(d.value, y, "o", markersize=5, color=colour, markerfacecolor="white" if hollow else colour)
+                if d.paper is not None and low <= d.paper <= high:
+                    ax.plot(d.paper, y, "x", markersize=5, color="black")
+                elif d.paper is not None:
+                    edge, marker, align = (high, ">", "right") if d.paper > high else (low, "<", "left")
+                    ax.plot(edge, y, marker, markersize=5, color="black", clip_on=False)
+                    ax.annotate(f"{d.paper:+.0f}", (edge, y), xytext=(-7 if align == "right" else 7, 0),
+                                textcoords="offset points", ha=align, va="center", fontsize=7)  # fmt: skip
+            ax.axvline(0, color="black", linewidth=0.8)
+            if 0 < beyond < len(rows):
+                ax.axhline(beyond - 0.5, color="grey", linestyle="--", linewidth=0.8)
+            ax.set(title=title, xlabel="the first entry minus the second (points)", xlim=(low, high),
+                   ylim=(len(rows) - 0.5, -0.5))  # fmt: skip
+        axes[0].set_yticks(range(len(rows)), [label for label, _ in rows])
+        legend = [Line2D([], [], color=VERDICT_COLOURS[v], marker="o", linewidth=2, label=v)
+                  for v in ("held", "did not hold", "not separable from noise")]  # fmt: skip
+        legend += [Line2D([], [], linestyle="", marker="o", color="tab:grey", markerfacecolor="white",
+                          label="one seed"),
+                   Line2D([], [], color="black", marker="x", linestyle="", label="the paper (nuScenes)")]  # fmt: skip
+        fig.legend(handles=legend, loc="lower center", ncol=5, frameon=False, bbox_to_anchor=(0.5, -0.05))
         fig.tight_layout()
     return fig

@@ -36,6 +36,26 @@ def verdict(better: list[float], worse: list[float], exact: tuple[bool, bool] = 
     return "held" if diff > 0 else "did not hold"
 
 
+def interval(better: list[float], worse: list[float], exact: tuple[bool, bool] = (False, False),
+             level: float = 1 - ALPHA) -> tuple[float, float] | None:  # fmt: skip
+    """The `level` confidence interval of mean(better) - mean(worse) that `verdict` tests, so that it leaves out 0
+    exactly where the verdict is held or did not hold: Welch's (Welch-Satterthwaite degrees of freedom), or where
+    a side is exact the one-sample t interval of the other; None where a side has a single seed."""
+    from scipy.stats import t
+
+    sides = (better, worse)
+    if any(len(v) < 2 and not e for v, e in zip(sides, exact)):
+        return None
+    diff = statistics.fmean(better) - statistics.fmean(worse)
+    terms = [0.0 if e else statistics.variance(v) / len(v) for v, e in zip(sides, exact)]  # squared standard errors
+    se2 = sum(terms)
+    if se2 == 0.0:
+        return diff, diff
+    df = se2**2 / sum(term**2 / (len(v) - 1) for term, v, e in zip(terms, sides, exact) if not e)
+    half = float(t.ppf(0.5 + level / 2, df)) * se2**0.5
+    return diff - half, diff + half
+
+
 def suite_entry(suite: Suite, name: str) -> Entry:
     match = [e for e in suite.entries if e.name == name]
     if not match:

@@ -107,9 +107,11 @@ def straight_dataset(root: Path, splits: list[str], cfg: DatasetConfig) -> Path:
 
 
 def write_run_record(results: Path, suite: str, entry: str, seed: int, vpq: tuple[float, float], *,
-                     steps: int = 1000, digest: str = "d1", box_loss: float | None = None) -> None:  # fmt: skip
+                     steps: int = 1000, digest: str = "d1", box_loss: float | None = None,
+                     revision: int = 2) -> None:  # fmt: skip
     """A finished run's record in results/small-SUITE/runs/ENTRY/seedSEED: IoU 0.5 / 0.4, VPQ near / far `vpq`,
-    model revision 2; with `box_loss`, a box branch of that weight and its detection scores (mAP 0.25, mAVE 0.5)."""
+    model revision `revision`; with `box_loss`, a box branch of that weight and its detection scores (mAP 0.25,
+    mAVE 0.5)."""
     folder = results / f"small-{suite}" / "runs" / entry / f"seed{seed}"
     folder.mkdir(parents=True)
     metrics: dict = {"iou_near": 0.5, "iou_far": 0.4, "vpq_near": vpq[0], "vpq_far": vpq[1]}
@@ -117,6 +119,6 @@ def write_run_record(results: Path, suite: str, entry: str, seed: int, vpq: tupl
     if box_loss is not None:
         metrics["detection"] = {"map": 0.25, "mave": 0.5}
         config["model"] = {"loss": {"box": box_loss}}
-    record = {"entry": entry, "seed": seed, "metrics": metrics, "config": config, "model_revision": 2,
+    record = {"entry": entry, "seed": seed, "metrics": metrics, "config": config, "model_revision": revision,
               "data_digest": digest}  # fmt: skip
     write_json_atomic(folder / "record.json", record)

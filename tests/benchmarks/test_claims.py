@@ -9,6 +9,7 @@ import pytest
 import benchmarks.claims as claims
 from benchmarks.claims import BEYOND, CLAIMS, claims_path, claims_report, main, verdict, write_claims
 from benchmarks.results_doc import RESULTS
+from benchmarks.verdicts import interval
 from tests.helpers import write_run_record
 
 
@@ -44,6 +45,85 @@ def test_the_t_test_is_welchs_not_the_pooled_one():
     assert verdict(a, b) == "held"
 
 
+def test_the_interval_is_the_one_the_verdict_tests():
+    # means 11 and 6, variances 1 and 1: se = sqrt(1/3 + 1/3) = 0.8165 on 4 degrees of freedom, t(0.975) = 2.7764
+    assert interval([10, 11, 12], [5, 6, 7]) == pytest.approx((5 - 2.2669, 5 + 2.2669), abs=1e-4)
+    # against an exact 8: se = 1 / sqrt(3) on 2 degrees of freedom, t(0.975) = 4.3027
+    assert interval([10, 11, 12], [8.0], exact=(False, True)) == pytest.approx((3 - 2.4841, 3 + 2.4841), abs=1e-4)
+    assert interval([8.0], [10, 11, 12], exact=(True, False)) == pytest.approx((-3 - 2.4841, -3 + 2.4841), abs=1e-4)
+    assert interval([20.0], [1.0, 2.0]) is None and interval([2.0, 2.0], [1.0, 1.0]) == (1.0, 1.0)
+    from scipy.stats import ttest_ind
+
+    a, b = [9.93, 10.07], [-10.0, 10.0, 0.0, 0.0, 5.0, -5.0, 5.0, -5.0]  # Welch's degrees of freedom, ~7
+    assert interval(a, b) == pytest.approx(tuple(ttest_ind(a, b, equal_var=False).confidence_interval(0.95)))
+    cases = [([10, 11, 12], [5, 6, 7]), ([10, 12, 14], [9, 11, 13]), ([5, 6, 7], [10, 11, 12]), (a, b),
+             ([1.0, 1.2, 0.9], [0.2, 0.9, 0.4]), ([1.0, 1.2, 0.9], [0.1, 0.3, 0.2, 0.4])]  # fmt: skip
+    for better, worse in cases:
+        low, high = interval(better, worse)
+        assert verdict(better, worse) == ("held" if low > 0 else "did not hold" if high < 0 else
+                                          "not separable from noise")  # fmt: skip
+
+
+def test_the_claims_picture_has_a_row_per_claim_that_ran_with_its_interval_and_the_papers_difference(tmp_path):
+    from matplotlib.lines import Line2D
+
+    from benchmarks.figures import claims_figure
+
+    for seed, (fada, vanilla) in enumerate([(0.30, 0.20), (0.31, 0.21), (0.32, 0.22)]):
+        write_record(tmp_path, "predictor", "fada", seed, fada)
+        write_record(tmp_path, "predictor", "deformable-attention", seed, vanilla)
+    write_record(tmp_path, "predictor", "cnn", 0, 0.40)
+    write_record(tmp_path, "branches", "box-and-mask-branch", 0, 0.3, revision=1)
+    write_record(tmp_path, "branches", "without-box-branch", 0, 0.3, revision=1)
+    rows, beyond = claims.figure_rows(tmp_path, "small")
+    assert [label for label, _ in rows] == ["FADA beats vanilla deformable attention (Table 2)",
+                                            "FADA beats the CNN predictor (Table 2)",
+                                            "The masks need the box branch (Table 6) [IoU near] (rev. 1)"]  # fmt: skip
+    assert beyond == 3  # none beyond the paper has run
+    near = rows[0][1][0]
+    assert (near.value, near.verdict) == (pytest.approx(10.0), "held")
+    assert near.interval == pytest.approx(interval([30, 31, 32], [20, 21, 22]))
+    assert near.paper == pytest.approx(53.3 - 52.5)  # FipTR-T's VPQ near minus vanilla deformable attention's
+    assert rows[1][1][0].interval is None and rows[2][1][0].paper == pytest.approx(59.0 - 5.2)  # IoU near
+    fig = claims_figure(rows, ("VPQ near", "VPQ far"), beyond)
+    left = fig.axes[0]
+    assert [t.get_text() for t in left.get_yticklabels()] == [label for label, _ in rows]
+    low, high = left.get_xlim()
+    assert low <= -9.0 and high < 59.0 - 5.2  # the panel spans this benchmark's differences (cnn's -9), not the paper's
+    lines = [line for line in left.get_lines() if isinstance(line, Line2D)]
+    spans = [tuple(line.get_xdata()) for line in lines if list(line.get_ydata()) == [0, 0]]  # not the axis at 0
+    assert spans == [pytest.approx(near.interval)]  # the first row's interval
+    arrows = [line for line in lines if line.get_marker() == ">"]
+    assert len(arrows) == 1 and arrows[0].get_xdata()[0] == high and arrows[0].get_ydata()[0] == 2
+    write_claims(tmp_path, "small")
+    stem = claims.figure_stem(tmp_path, "small")
+    assert stem.with_suffix(".png").stat().st_size > 0 and stem.with_suffix(".svg").is_file()
+    assert "](claims.png)" in claims_path(tmp_path, "small").read_text()
+
+
+def test_a_suites_commit_rewrites_the_claims_picture_with_the_report(tmp_path):
+    from benchmarks.git import refresh_results_page
+
+    results = tmp_path / "results"
+    for seed in range(2):
+        write_record(results, "predictor", "fada", seed, 0.3 + seed / 100)
+        write_record(results, "predictor", "cnn", seed, 0.2 + seed / 50)
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "results.md").write_text("no regions\n")
+    written = refresh_results_page(results / "small-predictor")
+    stem = claims.figure_stem(results, "small")
+    assert stem.with_suffix(".png") in written and stem.with_suffix(".svg") in written
+
+
+def test_no_picture_before_a_claim_has_run(tmp_path):
+    write_record(tmp_path, "shared", "none-shared", 0, 0.3)  # the other side of its claims has not run
+    write_claims(tmp_path, "small")
+    assert (
+        claims_path(tmp_path, "small").exists()
+        and not claims.figure_stem(tmp_path, "small").with_suffix(".png").exists()
+    )
+
+
 def write_record(results: Path, suite: str, entry: str, seed: int, vpq_near: float, **kw) -> None:
     write_run_record(results, suite, entry, seed, (vpq_near, 0.3), **kw)
 
@@ -54,7 +134,7 @@ def test_a_claims_row_gives_the_difference_the_spreads_and_the_verdict_per_metri
         write_record(tmp_path, "predictor", "deformable-attention", seed, vanilla)
     write_record(tmp_path, "predictor", "cnn", 0, 0.40, steps=2000, digest="d2")
     paper, beyond = claims_report(tmp_path, "small").split("## Beyond the paper")
-    rows = {line.split(" | ")[0][2:]: line for line in paper.splitlines()[6:] if line}
+    rows = {line.split(" | ")[0][2:]: line for line in paper.splitlines()[8:] if line}
     assert len(rows) == len(CLAIMS)
     assert sum(line.startswith("| ") for line in beyond.splitlines()[6:]) == len(BEYOND)
     da = rows["FADA beats vanilla deformable attention (Table 2)"]

@@ -12,9 +12,11 @@ questions this benchmark asks beyond it (BEYOND).
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import statistics
 import sys
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from benchmarks.records import METRIC_TITLES, RunRecord
@@ -35,6 +37,7 @@ from benchmarks.verdicts import (
 from simdata.storage import write_text_atomic
 
 VPQ = ("vpq_near", "vpq_far")
+FIGURE_VERSION = 1  # raise it with a change to what benchmarks.figures.claims_figure draws: the reports go stale
 
 
 @dataclass(frozen=True)
@@ -178,8 +181,7 @@ def claims_report(results: Path, preset: str) -> str:
             "From the suites' records (`python -m benchmarks.claims`): per metric, the first entry's mean minus the "
             "second's in points, the seed spread (sample std) of each in brackets, and the verdict of Welch's "
             f"two-sided t-test over seeds at {ALPHA:.0%} (held: the first is ahead; did not hold: the second is).",
-            "", f"![each claim's difference, with the {1 - ALPHA:.0%} interval its verdict tests, beside the "
-            "paper's](claims.png)", "",
+            *picture_link(results, preset), "",
             "| claim | entries | seeds | training steps (model revision) | difference (spread): verdict |",
             "|---|---|---|---|---|"]  # fmt: skip
     beyond = ["", "## Beyond the paper", "",
@@ -196,6 +198,21 @@ def claims_report(results: Path, preset: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def picture_link(results: Path, preset: str) -> list[str]:
+    """The report's lines that show the picture, with the digest of what it draws, so that the report (which
+    `--check` and the tests compare) is stale whenever the picture is; none before a claim has run."""
+    rows, beyond = figure_rows(results, preset)
+    if not rows:
+        return []
+    return ["", f"![each claim's difference, with the {1 - ALPHA:.0%} interval its verdict tests, beside the paper's]"
+                f"(claims.png) <!-- picture of {figure_digest(rows, beyond)} -->"]  # fmt: skip
+
+
+def figure_digest(rows: list[tuple[str, list[Difference]]], beyond: int) -> str:
+    data = [FIGURE_VERSION, beyond, [[label, [asdict(d) for d in ds]] for label, ds in rows]]
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:12]
+
+
 def claims_path(results: Path, preset: str) -> Path:
     return results / f"{preset}-claims" / "RESULTS.md"
 
@@ -206,14 +223,19 @@ def figure_stem(results: Path, preset: str) -> Path:
 
 def figure_rows(results: Path, preset: str) -> tuple[list[tuple[str, list[Difference]]], int]:
     """The claims picture's rows, every claim that has run (the paper's, then those beyond it), each its label and
-    differences ("(rev. 1)" after the label of one with a run of model revision 1), and the number of the paper's."""
+    differences (a claim of other metrics than VPQ near and far names them; "(rev. 1)" after the label of one with
+    a run of model revision 1), and the number of the paper's."""
     rows: list[tuple[str, list[Difference]]] = []
     for claims in (CLAIMS, BEYOND):
         beyond = len(rows)  # the rows before BEYOND's
         for c in claims:
             a, b = (entry_records(results, preset, c.suite, e) for e in (c.better, c.worse))
+            if len(c.metrics) != len(VPQ):
+                raise ValueError(f"claim {c.text!r}: the picture has a panel for each of two metrics, not {c.metrics}")
             if a and b:
-                label = c.text + (f" [{METRIC_TITLES[c.metrics[0]]}]" if c.metrics != VPQ else "")
+                other = [f"{side}: {METRIC_TITLES[key]}" for side, key, usual in zip(("left", "right"), c.metrics, VPQ)
+                         if key != usual]  # fmt: skip
+                label = c.text + (f" [{', '.join(other)}]" if other else "")
                 label += " (rev. 1)" if any(r.get("model_revision", 1) == 1 for r in a + b if "config" in r) else ""
                 rows.append((label, claim_differences(c, a, b)))
     return rows, beyond
@@ -221,11 +243,11 @@ def figure_rows(results: Path, preset: str) -> tuple[list[tuple[str, list[Differ
 
 def write_claims_figure(results: Path, preset: str, stem: Path | None = None) -> list[Path]:
     """claims.png and .svg beside the report, or at `stem` (benchmarks.figures.claims_figure of `figure_rows`); []
-    without matplotlib, or before any claim has run."""
-    from benchmarks.figures import claims_figure, have_matplotlib, save
+    before any claim has run."""
+    from benchmarks.figures import claims_figure, save
 
     rows, beyond = figure_rows(results, preset)
-    if not rows or not have_matplotlib():
+    if not rows:
         return []
     titles = (METRIC_TITLES[VPQ[0]], METRIC_TITLES[VPQ[1]])
     return save(claims_figure(rows, titles, beyond), stem or figure_stem(results, preset))
@@ -245,9 +267,17 @@ def write_claims(results: Path, preset: str, *, check: bool = False) -> bool:
         if not check:
             path.parent.mkdir(parents=True, exist_ok=True)
             write_text_atomic(path, text)
-    if not check and (stale or not figure_stem(results, preset).with_suffix(".png").exists()):
-        write_claims_figure(results, preset)  # drawn from what the report says: stale only with it
-    return stale
+    pictures = [figure_stem(results, preset).with_suffix(suffix) for suffix in (".png", ".svg")]
+    wanted = bool(figure_rows(results, preset)[0])
+    redraw = stale or any(p.exists() != wanted for p in pictures)  # the report's digest covers what they show
+    if redraw and not check:
+        for p in pictures:
+            p.unlink(missing_ok=True)  # none is left behind that the report no longer shows
+        try:
+            write_claims_figure(results, preset)
+        except Exception as e:  # a picture must not stop a suite's commit of its records
+            print(f"benchmarks.claims: warning: {pictures[0]} not drawn: {type(e).__name__}: {e}", file=sys.stderr)
+    return redraw
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -151,15 +151,15 @@ VERDICT_COLOURS = {"held": "tab:green", "did not hold": "tab:red", "not separabl
 
 def claims_figure(rows: list[tuple[str, list[Difference]]], titles: tuple[str, str], beyond: int) -> Figure:
     """A panel per metric position (titles: the first and second metric of most claims): a row per claim (its
-    label, top to bottom; from row `beyond` on, the questions beyond the paper), its difference of the means in
-    points with the interval its verdict tests, coloured by the verdict (a hollow dot with one seed), and the
-    paper's difference on nuScenes as a cross; a paper's difference beyond the panel's range (which this
-    benchmark's differences set) is an arrow at its edge, with its value."""
+    label, top to bottom; from row `beyond` on, the questions beyond the paper, under a dashed line), its
+    difference of the means in points with the interval its verdict tests, coloured by the verdict (a hollow dot
+    with one seed), and the paper's difference on nuScenes as a cross; a paper's difference beyond the panel's
+    range (which this benchmark's differences set) is an arrow at its edge, with its value."""
     from matplotlib.figure import Figure
     from matplotlib.lines import Line2D
 
     with style():
-        fig = Figure(figsize=(10.5, 1.3 + 0.27 * len(rows)))
+        fig = Figure(figsize=(10.5, 1.5 + 0.27 * len(rows)), layout="constrained")
         axes = fig.subplots(1, 2, sharey=True)
         for k, (ax, title) in enumerate(zip(axes, titles)):
             ours = [x for _, ds in rows for x in (ds[k].value, *(ds[k].interval or ())) if math.isfinite(x)]
@@ -178,7 +178,7 @@ def claims_figure(rows: list[tuple[str, list[Difference]]], titles: tuple[str, s
                 elif d.paper is not None:
                     edge, marker, align = (high, ">", "right") if d.paper > high else (low, "<", "left")
                     ax.plot(edge, y, marker, markersize=5, color="black", clip_on=False)
-                    ax.annotate(f"{d.paper:+.0f}", (edge, y), xytext=(-7 if align == "right" else 7, 0),
+                    ax.annotate(f"{d.paper:+.1f}", (edge, y), xytext=(-7 if align == "right" else 7, 0),
                                 textcoords="offset points", ha=align, va="center", fontsize=7)  # fmt: skip
             ax.axvline(0, color="black", linewidth=0.8)
             if 0 < beyond < len(rows):
@@ -190,7 +190,9 @@ def claims_figure(rows: list[tuple[str, list[Difference]]], titles: tuple[str, s
                   for v in ("held", "did not hold", "not separable from noise")]  # fmt: skip
         legend += [Line2D([], [], linestyle="", marker="o", color="tab:grey", markerfacecolor="white",
                           label="one seed"),
-                   Line2D([], [], color="black", marker="x", linestyle="", label="the paper (nuScenes)")]  # fmt: skip
-        fig.legend(handles=legend, loc="lower center", ncol=5, frameon=False, bbox_to_anchor=(0.5, -0.05))
-        fig.tight_layout()
+                   Line2D([], [], color="black", marker="x", linestyle="", label="the paper (nuScenes)"),
+                   Line2D([], [], color="black", marker=">", linestyle="", label="the paper, off the axis"),
+                   Line2D([], [], color="grey", linestyle="--", linewidth=0.8,
+                          label="below: beyond the paper")]  # fmt: skip
+        fig.legend(handles=legend, loc="outside lower center", ncol=4, frameon=False)
     return fig

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 import statistics
 from pathlib import Path
 
@@ -20,6 +21,8 @@ def verdict(better: list[float], worse: list[float], exact: tuple[bool, bool] = 
     from scipy.stats import ttest_1samp, ttest_ind
 
     sides = (better, worse)
+    if not all(math.isfinite(x) for v in sides for x in v):
+        raise ValueError(f"a verdict on a score that is not a number: {better} against {worse}")
     if any(len(v) < 2 and not e for v, e in zip(sides, exact)):
         return "one seed"
     diff = statistics.fmean(better) - statistics.fmean(worse)

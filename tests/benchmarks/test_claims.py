@@ -58,16 +58,20 @@ def test_the_interval_is_the_one_the_verdict_tests():
     assert interval(a, b) == pytest.approx(tuple(ttest_ind(a, b, equal_var=False).confidence_interval(0.95)))
     cases = [([10, 11, 12], [5, 6, 7]), ([10, 12, 14], [9, 11, 13]), ([5, 6, 7], [10, 11, 12]), (a, b),
              ([1.0, 1.2, 0.9], [0.2, 0.9, 0.4]), ([1.0, 1.2, 0.9], [0.1, 0.3, 0.2, 0.4])]  # fmt: skip
-    for better, worse in cases:
-        low, high = interval(better, worse)
-        assert verdict(better, worse) == ("held" if low > 0 else "did not hold" if high < 0 else
-                                          "not separable from noise")  # fmt: skip
+    exact_cases = [([10, 11, 12], [8.0]), ([10, 11, 12], [10.0]), ([9.0, 9.0], [8.0]), ([8.0, 8.0], [8.0])]
+    for better, worse, exact in [(b, w, (False, False)) for b, w in cases] + [
+        (b, w, (False, True)) for b, w in exact_cases] + [(w, b, (True, False)) for b, w in exact_cases]:  # fmt: skip
+        low, high = interval(better, worse, exact)
+        assert verdict(better, worse, exact) == ("held" if low > 0 else "did not hold" if high < 0 else
+                                                 "not separable from noise")  # fmt: skip
+    with pytest.raises(ValueError, match="not a number"):
+        verdict([1.0, float("nan")], [1.0, 2.0])
 
 
 def test_the_claims_picture_has_a_row_per_claim_that_ran_with_its_interval_and_the_papers_difference(tmp_path):
-    from matplotlib.lines import Line2D
+    from matplotlib.colors import to_rgba
 
-    from benchmarks.figures import claims_figure
+    from benchmarks.figures import VERDICT_COLOURS, claims_figure
 
     for seed, (fada, vanilla) in enumerate([(0.30, 0.20), (0.31, 0.21), (0.32, 0.22)]):
         write_record(tmp_path, "predictor", "fada", seed, fada)
@@ -75,30 +79,84 @@ def test_the_claims_picture_has_a_row_per_claim_that_ran_with_its_interval_and_t
     write_record(tmp_path, "predictor", "cnn", 0, 0.40)
     write_record(tmp_path, "branches", "box-and-mask-branch", 0, 0.3, revision=1)
     write_record(tmp_path, "branches", "without-box-branch", 0, 0.3, revision=1)
+    for seed, vpq in enumerate([0.60, 0.62, 0.64]):
+        write_record(tmp_path, "main", "fiptr-oracle-bev-query-selection", seed, vpq)
+        write_record(tmp_path, "main", "fiptr-oracle-bev", seed, vpq - 0.1)
     rows, beyond = claims.figure_rows(tmp_path, "small")
     assert [label for label, _ in rows] == ["FADA beats vanilla deformable attention (Table 2)",
                                             "FADA beats the CNN predictor (Table 2)",
-                                            "The masks need the box branch (Table 6) [IoU near] (rev. 1)"]  # fmt: skip
-    assert beyond == 3  # none beyond the paper has run
-    near = rows[0][1][0]
+                                            "The masks need the box branch (Table 6) [left: IoU near] (rev. 1)",
+                                            "Two-stage query selection beats learned queries, oracle-bev"]  # fmt: skip
+    assert beyond == 3  # the paper's claims that have run
+    near, far = rows[0][1]
     assert (near.value, near.verdict) == (pytest.approx(10.0), "held")
-    assert near.interval == pytest.approx(interval([30, 31, 32], [20, 21, 22]))
+    assert (far.value, far.verdict) == (0.0, "not separable from noise")  # VPQ far 30 on every seed of both
+    assert near.interval == pytest.approx(interval([30, 31, 32], [20, 21, 22])) and far.interval == (0.0, 0.0)
     assert near.paper == pytest.approx(53.3 - 52.5)  # FipTR-T's VPQ near minus vanilla deformable attention's
     assert rows[1][1][0].interval is None and rows[2][1][0].paper == pytest.approx(59.0 - 5.2)  # IoU near
+    assert rows[3][1][0].paper is None  # not the paper's: no numbers of its own
     fig = claims_figure(rows, ("VPQ near", "VPQ far"), beyond)
-    left = fig.axes[0]
+    left, right = fig.axes[:2]
     assert [t.get_text() for t in left.get_yticklabels()] == [label for label, _ in rows]
     low, high = left.get_xlim()
     assert low <= -9.0 and high < 59.0 - 5.2  # the panel spans this benchmark's differences (cnn's -9), not the paper's
-    lines = [line for line in left.get_lines() if isinstance(line, Line2D)]
-    spans = [tuple(line.get_xdata()) for line in lines if list(line.get_ydata()) == [0, 0]]  # not the axis at 0
-    assert spans == [pytest.approx(near.interval)]  # the first row's interval
-    arrows = [line for line in lines if line.get_marker() == ">"]
-    assert len(arrows) == 1 and arrows[0].get_xdata()[0] == high and arrows[0].get_ydata()[0] == 2
-    write_claims(tmp_path, "small")
+
+    def drawn(ax, row):  # the lines of one row: its interval, its dot, the paper's mark
+        return [line for line in ax.get_lines() if len(line.get_ydata()) and set(line.get_ydata()) == {row}]
+
+    for ax, d in ((left, near), (right, far)):
+        span, dot, paper = drawn(ax, 0)
+        assert tuple(span.get_xdata()) == pytest.approx(d.interval) and span.get_color() == VERDICT_COLOURS[d.verdict]
+        assert dot.get_xdata()[0] == pytest.approx(d.value) and dot.get_marker() == "o"
+        assert to_rgba(dot.get_markerfacecolor()) == to_rgba(VERDICT_COLOURS[d.verdict])  # filled: several seeds
+        # the paper's: near +0.8 within the axis; far +0.3, off an axis that spans 0 +- 0.08
+        assert (paper.get_marker(), paper.get_xdata()[0]) == (("x", pytest.approx(d.paper)) if ax is left else
+                                                              (">", ax.get_xlim()[1]))  # fmt: skip
+    assert VERDICT_COLOURS["held"] != VERDICT_COLOURS["not separable from noise"]
+    [dot, _] = drawn(left, 1)  # cnn: one seed, no interval
+    assert to_rgba(dot.get_markerfacecolor()) == to_rgba("white") and dot.get_xdata()[0] == pytest.approx(-9.0)
+    [_, arrow] = drawn(left, 2)  # the paper's +53.8 lies off the axis
+    assert arrow.get_marker() == ">" and arrow.get_xdata()[0] == high
+    assert [t.get_text() for t in left.texts] == ["+53.8"] and [t.get_text() for t in right.texts] == [
+        "+0.3",
+        "+0.6",
+        "+32.5",
+    ]
+    dashed = [line for line in left.get_lines() if line.get_linestyle() == "--"]
+    assert len(dashed) == 1 and list(dashed[0].get_ydata()) == [2.5, 2.5]  # between the paper's and the rest
+    assert write_claims(tmp_path, "small") is True
     stem = claims.figure_stem(tmp_path, "small")
     assert stem.with_suffix(".png").stat().st_size > 0 and stem.with_suffix(".svg").is_file()
-    assert "](claims.png)" in claims_path(tmp_path, "small").read_text()
+    assert "](claims.png) <!-- picture of " in claims_path(tmp_path, "small").read_text()
+
+
+def test_the_picture_is_redrawn_exactly_when_what_it_shows_changes_and_check_draws_nothing(tmp_path):
+    for seed in range(2):
+        write_record(tmp_path, "predictor", "fada", seed, 0.3 + seed / 100)
+        write_record(tmp_path, "predictor", "cnn", seed, 0.2 + seed / 50)
+    png, svg = (claims.figure_stem(tmp_path, "small").with_suffix(s) for s in (".png", ".svg"))
+    assert write_claims(tmp_path, "small", check=True) is True and not png.parent.exists()  # check writes nothing
+    assert write_claims(tmp_path, "small") is True
+    first = png.read_bytes(), svg.read_bytes()
+    assert write_claims(tmp_path, "small") is False and (png.read_bytes(), svg.read_bytes()) == first
+    again = tmp_path / "again"
+    for p in (tmp_path / "small-predictor").rglob("record.json"):  # the same records elsewhere: the same bytes
+        (again / p.relative_to(tmp_path)).parent.mkdir(parents=True)
+        (again / p.relative_to(tmp_path)).write_bytes(p.read_bytes())
+    write_claims(again, "small")
+    assert (claims.figure_stem(again, "small").with_suffix(".png").read_bytes(), claims.figure_stem(
+        again, "small").with_suffix(".svg").read_bytes()) == first  # fmt: skip
+    svg.unlink()
+    assert write_claims(tmp_path, "small", check=True) is True and not svg.exists()  # a missing picture is stale
+    assert write_claims(tmp_path, "small") is True and svg.read_bytes() == first[1]
+    write_record(tmp_path, "predictor", "cnn", 2, 0.5)  # a new seed: another picture
+    assert write_claims(tmp_path, "small") is True and png.read_bytes() != first[0]
+    for p in (tmp_path / "small-predictor").glob("runs/cnn"):
+        import shutil
+
+        shutil.rmtree(p)  # no claim has run any more: no picture and no link to one
+    assert write_claims(tmp_path, "small") is True and not png.exists() and not svg.exists()
+    assert "claims.png" not in claims_path(tmp_path, "small").read_text()
 
 
 def test_a_suites_commit_rewrites_the_claims_picture_with_the_report(tmp_path):
@@ -110,9 +168,14 @@ def test_a_suites_commit_rewrites_the_claims_picture_with_the_report(tmp_path):
         write_record(results, "predictor", "cnn", seed, 0.2 + seed / 50)
     (tmp_path / "docs").mkdir()
     (tmp_path / "docs" / "results.md").write_text("no regions\n")
-    written = refresh_results_page(results / "small-predictor")
     stem = claims.figure_stem(results, "small")
-    assert stem.with_suffix(".png") in written and stem.with_suffix(".svg") in written
+    assert {stem.with_suffix(".png"), stem.with_suffix(".svg")} <= set(
+        refresh_results_page(results / "small-predictor")
+    )
+    drawn = stem.with_suffix(".png").read_bytes()
+    write_record(results, "predictor", "cnn", 2, 0.5)
+    refresh_results_page(results / "small-predictor")
+    assert stem.with_suffix(".png").read_bytes() != drawn
 
 
 def test_no_picture_before_a_claim_has_run(tmp_path):
@@ -122,6 +185,7 @@ def test_no_picture_before_a_claim_has_run(tmp_path):
         claims_path(tmp_path, "small").exists()
         and not claims.figure_stem(tmp_path, "small").with_suffix(".png").exists()
     )
+    assert "claims.png" not in claims_path(tmp_path, "small").read_text()
 
 
 def write_record(results: Path, suite: str, entry: str, seed: int, vpq_near: float, **kw) -> None:

@@ -245,3 +245,24 @@ def test_bad_inputs_raise():
         m.update(-seq(BOX, BOX), seq(BOX, BOX))
     with pytest.raises(TypeError, match="integer"):
         m.update(seq(BOX, BOX).astype(np.float32), seq(BOX, BOX))
+
+
+def test_the_near_range_scores_only_the_central_30_m_and_the_far_range_the_whole_grid():
+    from fiptr.evaluate import RangeMetrics
+    from simdata.geometry import BEVGrid
+
+    grid = BEVGrid(-50.0, 50.0, -50.0, 50.0, 1.0)  # `small`'s: the near range is cells 35:65
+    gt = np.zeros((1, 1, 100, 100), np.int64)
+    gt[0, 0, 48:52, 48:52] = 1  # a car beside the ego, found
+    gt[0, 0, 0:4, 0:4] = 2  # one 50 m away, missed
+    pred = np.zeros_like(gt)
+    pred[0, 0, 48:52, 48:52] = 7
+    for k, row in enumerate((34, 35, 64, 65)):  # one-cell false positives just outside and just inside the crop
+        pred[0, 0, row, 50] = 10 + k
+    scores = RangeMetrics(grid)
+    scores.update(pred, gt)
+    out = scores.compute()
+    # near: the found car and the false positives at rows 35 and 64: VPQ 1 / (1 + 2 / 2), IoU 16 / 18
+    assert out["vpq_near"] == pytest.approx(1 / 2) and out["iou_near"] == pytest.approx(16 / 18)
+    # far: the missed car and all four false positives too: VPQ 1 / (1 + 4 / 2 + 1 / 2), IoU 16 / (16 + 16 + 4)
+    assert out["vpq_far"] == pytest.approx(1 / 3.5) and out["iou_far"] == pytest.approx(16 / 36)

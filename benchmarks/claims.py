@@ -26,6 +26,7 @@ from benchmarks.suites import BRANCHES, ENCODERS, MAIN, MATCHING, PREDICTOR, SHA
 from benchmarks.verdicts import (
     ALPHA,
     MARKS,
+    Difference,
     budget,
     entry_records,
     interval,
@@ -97,19 +98,6 @@ EXTRAPOLATIONS = {
     "constant-velocity": "constant velocity's (true velocities)",
     "occupancy-velocity": "occupancy-velocity's (velocities measured on the past occupancy)",
 }
-
-
-@dataclass(frozen=True)
-class Difference:
-    """One metric of a claim: the difference of the means (points), each side's spread, the verdict, the 95 %
-    interval it tests (None with one seed), and the paper's difference where it has both rows."""
-
-    metric: str
-    value: float
-    spreads: tuple[str, str]
-    verdict: str
-    interval: tuple[float, float] | None
-    paper: float | None
 
 
 def claim_differences(claim: Claim, a: list[RunRecord], b: list[RunRecord]) -> list[Difference]:

@@ -20,7 +20,7 @@ from simdata.storage import write_bytes_atomic
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-    from benchmarks.claims import Difference
+    from benchmarks.verdicts import Difference
 
 STYLE: dict[str, Any] = {"svg.fonttype": "none", "svg.hashsalt": "fiptr", "font.size": 9, "axes.spines.top": False,
          "axes.spines.right": False, "axes.grid": True, "grid.alpha": 0.3}  # fmt: skip

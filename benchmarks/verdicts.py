@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import statistics
+from dataclasses import dataclass
 from pathlib import Path
 
 from benchmarks.records import RunRecord, load_record, record_paths
@@ -12,6 +13,19 @@ from benchmarks.suites import Entry, Suite
 
 ALPHA = 0.05
 MARKS = {"held": "↑", "did not hold": "↓", "not separable from noise": "", "one seed": "?"}
+
+
+@dataclass(frozen=True)
+class Difference:
+    """One metric of a claim: the difference of the means (points), each side's spread, the verdict, the 95 %
+    interval it tests (None with one seed), and the paper's difference where it has both rows."""
+
+    metric: str
+    value: float
+    spreads: tuple[str, str]
+    verdict: str
+    interval: tuple[float, float] | None
+    paper: float | None
 
 
 def verdict(better: list[float], worse: list[float], exact: tuple[bool, bool] = (False, False)) -> str:

@@ -4,6 +4,7 @@ committed report up to date with the committed records."""
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import benchmarks.claims as claims
@@ -56,12 +57,16 @@ def test_the_interval_is_the_one_the_verdict_tests():
 
     a, b = [9.93, 10.07], [-10.0, 10.0, 0.0, 0.0, 5.0, -5.0, 5.0, -5.0]  # Welch's degrees of freedom, ~7
     assert interval(a, b) == pytest.approx(tuple(ttest_ind(a, b, equal_var=False).confidence_interval(0.95)))
-    cases = [([10, 11, 12], [5, 6, 7]), ([10, 12, 14], [9, 11, 13]), ([5, 6, 7], [10, 11, 12]), (a, b),
-             ([1.0, 1.2, 0.9], [0.2, 0.9, 0.4]), ([1.0, 1.2, 0.9], [0.1, 0.3, 0.2, 0.4])]  # fmt: skip
-    exact_cases = [([10, 11, 12], [8.0]), ([10, 11, 12], [10.0]), ([9.0, 9.0], [8.0]), ([8.0, 8.0], [8.0])]
-    for better, worse, exact in [(b, w, (False, False)) for b, w in cases] + [
-        (b, w, (False, True)) for b, w in exact_cases] + [(w, b, (True, False)) for b, w in exact_cases]:  # fmt: skip
-        low, high = interval(better, worse, exact)
+    Pair = tuple[list[float], list[float]]
+    cases: list[Pair] = [([10, 11, 12], [5, 6, 7]), ([10, 12, 14], [9, 11, 13]), ([5, 6, 7], [10, 11, 12]), (a, b),
+                         ([1.0, 1.2, 0.9], [0.2, 0.9, 0.4]), ([1.0, 1.2, 0.9], [0.1, 0.3, 0.2, 0.4])]  # fmt: skip
+    exact_cases: list[Pair] = [([10, 11, 12], [8.0]), ([10, 11, 12], [10.0]), ([9.0, 9.0], [8.0]), ([8.0, 8.0], [8.0])]
+    checks: list[tuple[list[float], list[float], tuple[bool, bool]]] = [(x, y, (False, False)) for x, y in cases]
+    checks += [(x, y, (False, True)) for x, y in exact_cases] + [(y, x, (True, False)) for x, y in exact_cases]
+    for better, worse, exact in checks:
+        found = interval(better, worse, exact)
+        assert found is not None
+        low, high = found
         assert verdict(better, worse, exact) == ("held" if low > 0 else "did not hold" if high < 0 else
                                                  "not separable from noise")  # fmt: skip
     with pytest.raises(ValueError, match="not a number"):
@@ -123,7 +128,7 @@ def test_the_claims_picture_has_a_row_per_claim_that_ran_with_its_interval_and_t
         "+32.5",
     ]
     dashed = [line for line in left.get_lines() if line.get_linestyle() == "--"]
-    assert len(dashed) == 1 and list(dashed[0].get_ydata()) == [2.5, 2.5]  # between the paper's and the rest
+    assert len(dashed) == 1 and np.asarray(dashed[0].get_ydata()).tolist() == [2.5, 2.5]  # after the paper's rows
     assert write_claims(tmp_path, "small") is True
     stem = claims.figure_stem(tmp_path, "small")
     assert stem.with_suffix(".png").stat().st_size > 0 and stem.with_suffix(".svg").is_file()

@@ -209,6 +209,11 @@ def figure_stem(results: Path, preset: str) -> Path:
     return results / f"{preset}-claims" / "claims"
 
 
+def figure_paths(results: Path, preset: str) -> list[Path]:
+    """The claims picture's files, PNG and SVG (benchmarks.figures.save)."""
+    return [figure_stem(results, preset).with_suffix(suffix) for suffix in (".png", ".svg")]
+
+
 def figure_rows(results: Path, preset: str) -> tuple[list[tuple[str, list[Difference]]], int]:
     """The claims picture's rows, every claim that has run (the paper's, then those beyond it), each its label and
     differences (a claim of other metrics than VPQ near and far names them; "(rev. 1)" after the label of one with
@@ -229,16 +234,14 @@ def figure_rows(results: Path, preset: str) -> tuple[list[tuple[str, list[Differ
     return rows, beyond
 
 
-def write_claims_figure(results: Path, preset: str, stem: Path | None = None) -> list[Path]:
-    """claims.png and .svg beside the report, or at `stem` (benchmarks.figures.claims_figure of `figure_rows`); []
-    before any claim has run."""
+def write_claims_figure(rows: list[tuple[str, list[Difference]]], beyond: int, stem: Path) -> list[Path]:
+    """stem.png and .svg: benchmarks.figures.claims_figure of `figure_rows`' rows; [] before any claim has run."""
     from benchmarks.figures import claims_figure, save
 
-    rows, beyond = figure_rows(results, preset)
     if not rows:
         return []
     titles = (METRIC_TITLES[VPQ[0]], METRIC_TITLES[VPQ[1]])
-    return save(claims_figure(rows, titles, beyond), stem or figure_stem(results, preset))
+    return save(claims_figure(rows, titles, beyond), stem)
 
 
 def write_claims(results: Path, preset: str, *, check: bool = False) -> bool:
@@ -255,14 +258,14 @@ def write_claims(results: Path, preset: str, *, check: bool = False) -> bool:
         if not check:
             path.parent.mkdir(parents=True, exist_ok=True)
             write_text_atomic(path, text)
-    pictures = [figure_stem(results, preset).with_suffix(suffix) for suffix in (".png", ".svg")]
-    wanted = bool(figure_rows(results, preset)[0])
-    redraw = stale or any(p.exists() != wanted for p in pictures)  # the report's digest covers what they show
+    pictures = figure_paths(results, preset)
+    rows, beyond = figure_rows(results, preset)
+    redraw = stale or any(p.exists() != bool(rows) for p in pictures)  # the report's digest covers what they show
     if redraw and not check:
         for p in pictures:
             p.unlink(missing_ok=True)  # none is left behind that the report no longer shows
         try:
-            write_claims_figure(results, preset)
+            write_claims_figure(rows, beyond, figure_stem(results, preset))
         except Exception as e:  # a picture must not stop a suite's commit of its records
             print(f"benchmarks.claims: warning: {pictures[0]} not drawn: {type(e).__name__}: {e}", file=sys.stderr)
     return redraw

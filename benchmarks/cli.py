@@ -8,7 +8,7 @@ import sys
 from functools import partial
 from pathlib import Path
 
-from benchmarks.suites import SPEED, SUITES
+from benchmarks.suites import SPEED, SUITES, Suite
 from fiptr.cli import reporting_failures
 from fiptr.cli_args import ArgumentParser, device_name, fail, non_negative_int, positive_int
 from simdata.config import DATA_PRESETS
@@ -66,7 +66,7 @@ def run(args: argparse.Namespace, parser: ArgumentParser) -> int:
             fail(parser, f"--data: {e}")
     suite = SUITES[args.suite]
     if args.status:
-        return print_status(args, parser)
+        return print_status(suite, args, parser)
     on_record = partial(git_commit, args.out) if args.commit else None
     common = {"preset": args.preset, "out": args.out, "data": args.data, "progress": not args.quiet,
               "report_only": args.report, "on_record": on_record}  # fmt: skip
@@ -80,7 +80,7 @@ def run(args: argparse.Namespace, parser: ArgumentParser) -> int:
     return 0
 
 
-def print_status(args: argparse.Namespace, parser: ArgumentParser) -> int:
+def print_status(suite: Suite, args: argparse.Namespace, parser: ArgumentParser) -> int:
     from dataclasses import replace
 
     from benchmarks.records import require_runs
@@ -88,7 +88,6 @@ def print_status(args: argparse.Namespace, parser: ArgumentParser) -> int:
     from benchmarks.status import status_report, suite_status
     from simdata.storage import dataset_digest, read_manifest
 
-    suite = SUITES[args.suite]
     if suite is SPEED:
         fail(parser, "--status: the speed suite measures, it trains nothing; --status is for the training suites")
     if args.first_seed:

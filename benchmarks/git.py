@@ -42,7 +42,7 @@ def refresh_results_page(out: Path) -> list[Path]:
     rewritten from the reports (benchmarks.results_doc), so a suite's commit never leaves them, which the tests
     hold to the records, stale; [] elsewhere, or with a warning where a page cannot be rendered."""
     from benchmarks.ablation_table import ablations_path
-    from benchmarks.claims import claims_path, figure_stem, write_claims
+    from benchmarks.claims import claims_path, figure_paths, write_claims
     from benchmarks.results_doc import doc_for, pages_for, update
     from simdata.config import DATA_PRESETS
 
@@ -60,7 +60,7 @@ def refresh_results_page(out: Path) -> list[Path]:
     except ValueError as e:
         print(f"fiptr-bench: warning: {' and '.join(map(str, pages))} not updated: {e}", file=sys.stderr)
         return []
-    figures = [figure_stem(results, preset).with_suffix(s) for s in (".png", ".svg")] if claims else []
+    figures = figure_paths(results, preset) if claims else []
     return [*claims, *[f for f in figures if f.is_file()], *pages]
 
 

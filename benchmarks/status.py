@@ -12,13 +12,12 @@ here, else the median of its track's runs in the suites beside it (same dataset 
 
 from __future__ import annotations
 
-import json
 import statistics
 import time
 from collections import Counter
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from benchmarks.records import RECORD, RunRecord, load_record, run_dir, training_seconds
 from benchmarks.suites import Entry, Suite
@@ -88,6 +87,8 @@ def run_status(out: Path, entry: Entry, seed: int, *, preset: str, seeds: int, s
                digest: str | None, now: float) -> RunStatus:  # fmt: skip
     from benchmarks.runner import RUN_CONFIG, stale_reason
     from fiptr.checkpoint import CHECKPOINT, config_difference
+    from fiptr.config import read_run_config
+    from simdata.config import to_dict
 
     folder = run_dir(out, entry, seed)
     run = entry.run_config(preset, seed, steps)
@@ -107,9 +108,9 @@ def run_status(out: Path, entry: Entry, seed: int, *, preset: str, seeds: int, s
     if seed >= seeds:
         return RunStatus(entry, seed, "beyond --seeds", note=f"not trained by --seeds {seeds}")
     if (folder / RUN_CONFIG).exists() or (folder / METRICS).exists():
-        config = read_json(folder / RUN_CONFIG) if (folder / RUN_CONFIG).exists() else None
-        other = config_difference(config, run) if config is not None else ""
-        if other and (folder / CHECKPOINT).exists():
+        config = read_run_config(folder / RUN_CONFIG) if (folder / RUN_CONFIG).exists() else run
+        if config != run and (folder / CHECKPOINT).exists():
+            other = config_difference(to_dict(config), run)
             note = f"its checkpoint trains another config ({other}), which the suite's --resume refuses"
             return RunStatus(entry, seed, "stale", steps=run.train.steps, left=run.train.steps, note=note)
         return under_way(entry, seed, folder, run.train.steps, now=now)
@@ -156,23 +157,16 @@ def identical_under_way(out: Path, folder: Path, run: RunConfig, *, now: float) 
     """'same config under way in FOLDER: reused if it finishes first' where another run folder beside `out` (or in
     it) is training `run` now, else ''."""
     from benchmarks.runner import RUN_CONFIG
-    from fiptr.checkpoint import same_config
+    from fiptr.config import read_run_config
 
     for config in sorted(out.parent.glob(f"*/runs/**/{RUN_CONFIG}")):
         other = config.parent
         if other != folder and not (other / RECORD).exists() and is_live(other, now):
-            if same_config(read_json(config), run):
+            if read_run_config(config) == run:
                 return (
                     f"same config under way in {other.relative_to(out.parent).as_posix()}: reused if it finishes first"
                 )
     return ""
-
-
-def read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not JSON ({e.msg}, line {e.lineno})") from None
 
 
 def test_vpq(record: RunRecord, path: Path) -> tuple[float, float]:

@@ -7,23 +7,35 @@ import argparse
 import sys
 from functools import partial
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from benchmarks.schedule import PAPER, suite_folder
 from benchmarks.suites import SPEED, SUITES, Suite
 from fiptr.cli import reporting_failures
 from fiptr.cli_args import ArgumentParser, device_name, fail, non_negative_int, positive_int
 from simdata.config import DATA_PRESETS
 
+if TYPE_CHECKING:
+    from benchmarks.status import RunStatus
+
+PAPER_NAME = "paper"
+
 
 def build_parser() -> ArgumentParser:
     p = ArgumentParser(prog="fiptr-bench", description=__doc__)
-    p.add_argument("--suite", choices=sorted(SUITES), default="main")
+    p.add_argument(
+        "--suite",
+        choices=sorted([*SUITES, PAPER_NAME]),
+        default="main",
+        help=f"{PAPER_NAME}: every suite of the paper's tables (main and the ablations), each in OUT/PRESET-SUITE",
+    )
     p.add_argument("--preset", choices=sorted(DATA_PRESETS), default="small")
     p.add_argument(
         "--out",
         type=Path,
         required=True,
-        help="suite folder; a killed suite resumes there, and a run that a suite folder beside it "
-        "finished with the same config is reused, not retrained",
+        help="suite folder (with --suite paper, the folder of the suites' folders); a killed suite resumes there, "
+        "and a run that a suite folder beside it finished with the same config is reused, not retrained",
     )
     p.add_argument("--data", type=Path, help="dataset folder (default: OUT/data, generated if absent)")
     p.add_argument("--seeds", type=positive_int, help="seeds per trained entry (default: the suite's)")
@@ -37,6 +49,13 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--steps", type=positive_int, help="training steps per run (default: the suite's or preset's)")
     p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:1, ...")
     p.add_argument("--commit", action="store_true", help="git-commit records and reports as runs finish")
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        default=1,
+        help="train this many runs at once, each in its own process (of OMP_NUM_THREADS threads, default the "
+        "CPU's threads shared out)",
+    )
     p.add_argument("--only", nargs="+", default=(), metavar="ENTRY", help="run only these entries of the suite")
     nothing = p.add_mutually_exclusive_group()
     nothing.add_argument(
@@ -64,9 +83,12 @@ def run(args: argparse.Namespace, parser: ArgumentParser) -> int:
             read_manifest(args.data)
         except DatasetError as e:
             fail(parser, f"--data: {e}")
+    if args.suite == PAPER_NAME or (args.workers > 1 and not (args.status or args.report)):
+        return run_scheduled(args, parser)
     suite = SUITES[args.suite]
     if args.status:
-        return print_status(suite, args, parser)
+        print_status(suite, args, parser)
+        return 0
     on_record = partial(git_commit, args.out) if args.commit else None
     common = {"preset": args.preset, "out": args.out, "data": args.data, "progress": not args.quiet,
               "report_only": args.report, "on_record": on_record}  # fmt: skip
@@ -80,7 +102,57 @@ def run(args: argparse.Namespace, parser: ArgumentParser) -> int:
     return 0
 
 
-def print_status(suite: Suite, args: argparse.Namespace, parser: ArgumentParser) -> int:
+def run_scheduled(args: argparse.Namespace, parser: ArgumentParser) -> int:
+    """`--suite paper` (every suite of the paper's tables, in OUT/PRESET-SUITE) or `--workers N`: the runs as one
+    schedule of child suite processes (benchmarks.schedule)."""
+    from benchmarks.runner import run_suite, suite_dataset
+    from benchmarks.schedule import run_schedule
+
+    paper = args.suite == PAPER_NAME
+    if paper and (args.only or args.first_seed):
+        fail(parser, "--suite paper runs every entry and seed of each suite; --only and --first-seed are for one suite")
+    if not paper and SUITES[args.suite] is SPEED:
+        fail(parser, "--workers: the speed suite measures in one process at a time; drop --workers")
+    suites = [(s, suite_folder(args.out, args.preset, s)) for s in PAPER] if paper else [(SUITES[args.suite], args.out)]
+    if args.status or args.report:  # --suite paper: each suite that has started
+        started = [(s, folder) for s, folder in suites if (folder / "runs").is_dir()]
+        if not started:
+            flag = "--status" if args.status else "--report"
+            fail(parser, f"{flag}: no suite of the paper under {args.out} has runs")
+        runs = []
+        for suite, folder in started:
+            if args.status:
+                runs += print_status(suite, argparse.Namespace(**{**vars(args), "out": folder}), parser)
+                print()
+            else:
+                run_suite(suite, preset=args.preset, out=folder, report_only=True, progress=not args.quiet)
+                print(f"rebuilt {folder / 'RESULTS.md'}")
+        if args.status:
+            print(schedule_summary(runs, started=len(started), suites=len(suites), workers=args.workers))
+        return 0
+    data = args.data or suite_dataset(args.out, None, args.preset, progress=not args.quiet, report_only=False)
+    assert data is not None
+    jobs = run_schedule(suites, preset=args.preset, data=data, device=args.device, workers=args.workers,
+                        seeds=args.seeds, first_seed=args.first_seed, steps=args.steps, only=tuple(args.only),
+                        commit=args.commit, progress=not args.quiet)  # fmt: skip
+    tables = ", ".join(str(folder / "RESULTS.md") for _, folder in suites)
+    print(f"{len(jobs)} job{'s' * (len(jobs) != 1)} run; the tables: {tables}")
+    return 0
+
+
+def schedule_summary(runs: list[RunStatus], *, started: int, suites: int, workers: int) -> str:
+    """The last line of `--suite paper --status`: the training left over every suite, and per worker."""
+    from benchmarks.status import duration, seconds_left
+
+    lefts = [seconds_left(r) for r in runs]
+    known = sum(s for s in lefts if s is not None)
+    line = f"The paper: {started} of {suites} suites started, {len(runs)} runs; {duration(known)} of training left"
+    line += f" for one process, about {duration(known / workers)} with --workers {workers}" if workers > 1 else ""
+    unknown = sum(s is None for s in lefts)
+    return line + (f" (and {unknown} run(s) of unknown pace)." if unknown else ".")
+
+
+def print_status(suite: Suite, args: argparse.Namespace, parser: ArgumentParser) -> list[RunStatus]:
     from dataclasses import replace
 
     from benchmarks.records import require_runs
@@ -101,7 +173,7 @@ def print_status(suite: Suite, args: argparse.Namespace, parser: ArgumentParser)
                         steps=args.steps or suite.steps, device=args.device, digest=digest)  # fmt: skip
     print(f"{suite.name} in {args.out} (preset {args.preset}):\n")
     print(status_report(runs), end="")
-    return 0
+    return runs
 
 
 def main(argv: list[str] | None = None) -> int:

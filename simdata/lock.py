@@ -34,6 +34,21 @@ def shard_lock_name(index: int, count: int) -> str:
     return f"{LOCK_PREFIX}.shard-{index}-of-{count}{LOCK_SUFFIX}"
 
 
+def lock_held(folder: Path, name: str = FOLDER_LOCK) -> bool:
+    """Whether a live process holds `folder/name` (a job under way there); the file is neither made nor taken."""
+    try:
+        fd = os.open(Path(folder) / name, os.O_RDONLY)
+    except (FileNotFoundError, NotADirectoryError):
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)  # which drops the shared lock taken to ask
+    return False
+
+
 @contextmanager
 def folder_lock(folder: Path, *, shared: bool = False, name: str = FOLDER_LOCK, wait: bool = False) -> Iterator[None]:
     """Hold `folder/name` locked (exclusively, or shared with other shared holders) until the block ends; the

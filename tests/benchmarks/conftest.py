@@ -12,3 +12,14 @@ def matplotlib(request, monkeypatch):
     else:
         monkeypatch.setattr(figures, "have_matplotlib", lambda: False)
     return request.param
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    """A tiny dataset, one per test module (tests that damage it damage only their module's)."""
+    from simdata.config import DATA_PRESETS
+    from simdata.generate import generate_dataset
+
+    root = tmp_path_factory.mktemp("bench") / "ds"
+    generate_dataset(DATA_PRESETS["tiny"], root, workers=1, progress=False, preset="tiny")
+    return root

@@ -17,7 +17,6 @@ from benchmarks.runner import run_suite
 from benchmarks.speed_suite import run_speed_suite
 from benchmarks.suites import SUITES, Entry, Suite
 from fiptr.model import MODEL_REVISION
-from simdata.config import DATA_PRESETS
 from simdata.storage import dataset_digest, read_manifest, write_json_atomic
 
 
@@ -31,15 +30,6 @@ def opencv_charts():
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(figures, "have_matplotlib", lambda: False)
         yield
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    from simdata.generate import generate_dataset
-
-    root = tmp_path_factory.mktemp("bench") / "ds"
-    generate_dataset(DATA_PRESETS["tiny"], root, workers=1, progress=False, preset="tiny")
-    return root
 
 
 def test_tiny_suite_runs_every_suites_entries_with_finite_numbers(data, tmp_path):

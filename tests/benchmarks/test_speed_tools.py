@@ -1,20 +1,9 @@
 """The step profiler and the loader benchmark run and report what they claim (no timings are asserted)."""
 
-import pytest
 import torch
 
 from benchmarks import loader_speed, profile_step
-from simdata.config import DATA_PRESETS
 from simdata.dataset import IMAGE_MEAN, IMAGE_STD, RAGGED_KEYS
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    from simdata.generate import generate_dataset
-
-    root = tmp_path_factory.mktemp("speed") / "ds"
-    generate_dataset(DATA_PRESETS["tiny"], root, workers=1, progress=False, preset="tiny")
-    return root
 
 
 def test_the_step_profile_names_the_models_parts_and_the_steps_phases(data, tmp_path, capsys):

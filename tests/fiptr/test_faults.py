@@ -16,7 +16,7 @@ import torch
 from fiptr.cli import main
 from fiptr.errors import one_line
 from simdata.config import DATA_PRESETS
-from simdata.lock import folder_lock, shard_lock_name
+from simdata.lock import FOLDER_LOCK, folder_lock, lock_held, shard_lock_name
 from simdata.storage import DatasetError
 from tests.helpers import make_shard, straight_dataset, straight_episode, write_dataset
 
@@ -317,10 +317,13 @@ def test_a_killed_job_leaves_no_lock(tmp_path):
     assert holder.stdout.readline().strip() == "held"
     with pytest.raises(RuntimeError, match=f"pid {holder.pid}"), folder_lock(out):
         pass
+    assert lock_held(out) and lock_held(out)  # asking takes nothing
     holder.send_signal(signal.SIGKILL)
     holder.wait()
-    with folder_lock(out):  # the kernel dropped the dead job's lock; its file is only a name
-        pass
+    assert (out / FOLDER_LOCK).exists() and not lock_held(out)  # the kernel dropped the dead job's lock
+    with folder_lock(out):  # its file is only a name
+        assert lock_held(out)
+    assert not lock_held(out) and not lock_held(tmp_path / "nowhere")
 
 
 def test_shards_of_a_job_array_run_side_by_side_but_not_beside_a_whole_job(capsys, tmp_path):

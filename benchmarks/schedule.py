@@ -1,0 +1,215 @@
+"""`fiptr-bench --workers N` and `--suite paper`: a suite's runs, or those of every suite of the paper's tables, as
+one list of jobs that N worker processes take in turn.
+
+A job is one child `fiptr-bench --suite S --only ENTRY --seeds K+1 --first-seed K` (a suite's reference
+predictors go together, as one job), so each run is trained, scored, reported and committed exactly as a suite
+process does it, and a killed schedule resumes like a killed suite: rerun the same command. Jobs go seed-major
+(every entry's seed 0 before any seed 1, so a table fills in row by row) and suite by suite. A job whose run
+another job trains (the default FipTR is an entry of every ablation suite) waits for it and is then reused, not
+trained twice. On a CPU, several processes of one thread each finish more runs per hour than one process with
+every thread (docs/usage.md measured 1.4x with two on two cores).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+from tqdm import tqdm
+
+from benchmarks.records import RECORD, run_dir
+from benchmarks.suites import ABLATIONS, MAIN, Suite
+from fiptr.errors import ChildFailed
+
+PAPER = (MAIN, *ABLATIONS)  # `--suite paper`: Table 1, then Tables 2 to 6
+LOGS = "logs"  # SUITE_FOLDER/logs/JOB.log: each job's child output (git ignores it)
+
+
+@dataclass(frozen=True, eq=False)  # a job is itself: two jobs may run one config
+class Job:
+    """One child suite process. entries: the entries it runs (a suite's reference predictors together, else
+    one); seed: the trained entry's seed (None for references); key: its run config, as JSON (None for
+    references): two jobs of one key train one run."""
+
+    suite: Suite
+    folder: Path
+    entries: tuple[str, ...]
+    seed: int | None = None
+    key: str | None = None
+
+    @property
+    def name(self) -> str:
+        runs = "+".join(self.entries)
+        return f"{self.suite.name}/{runs}" + ("" if self.seed is None else f" seed {self.seed}")
+
+    @property
+    def run_folder(self) -> Path | None:
+        """The trained run's folder (benchmarks.records.run_dir); None for references."""
+        return None if self.seed is None else self.folder / "runs" / self.entries[0] / f"seed{self.seed}"
+
+    @property
+    def log(self) -> Path:
+        stem = "references" if self.seed is None else f"{self.entries[0]}-seed{self.seed}"
+        return self.folder / LOGS / f"{stem}.log"
+
+
+def suite_folder(out: Path, preset: str, suite: Suite) -> Path:
+    """Where `--suite paper --out OUT` keeps a suite: OUT/PRESET-SUITE, as this repository's results/."""
+    return out / f"{preset}-{suite.name}"
+
+
+def plan_jobs(suites: Sequence[tuple[Suite, Path]], *, preset: str, seeds: int | None = None,
+              first_seed: int = 0, steps: int | None = None, only: tuple[str, ...] = ()) -> list[Job]:  # fmt: skip
+    """The jobs of `suites` (each with its folder) still to run, in order: per suite its reference predictors,
+    then seed by seed (first_seed to `seeds` - 1, default the suite's) every trained entry (of `only` if given).
+    A run with a record is left out."""
+    from simdata.config import to_dict
+
+    jobs = []
+    for suite, folder in suites:
+        chosen = [e for e in suite.entries if not only or e.name in only]
+        references = tuple(e.name for e in chosen if not e.trained and not (run_dir(folder, e, None) / RECORD).exists())
+        jobs += [Job(suite, folder, references)] if references else []
+        for k in range(first_seed, seeds or suite.seeds):
+            for e in chosen:
+                if e.trained and not (run_dir(folder, e, k) / RECORD).exists():
+                    key = json.dumps(to_dict(e.run_config(preset, k, steps or suite.steps)), sort_keys=True)
+                    jobs.append(Job(suite, folder, (e.name,), k, key))
+    return jobs
+
+
+def job_argv(job: Job, *, preset: str, data: Path, device: str, steps: int | None, commit: bool) -> list[str]:
+    """The child suite process of `job`."""
+    argv = [sys.executable, "-m", "benchmarks", "--suite", job.suite.name, "--preset", preset, "--out",
+            str(job.folder), "--data", str(data), "--device", device, "--quiet", "--only", *job.entries]  # fmt: skip
+    if job.seed is not None:
+        argv += ["--seeds", str(job.seed + 1), "--first-seed", str(job.seed)]
+    argv += ["--steps", str(steps)] if steps else []
+    return argv + (["--commit"] if commit else [])
+
+
+def child_env(workers: int) -> dict[str, str]:
+    """The children's environment: the CPU's threads shared out among the workers, unless the caller set
+    OMP_NUM_THREADS (two processes on one thread each beat one on two)."""
+    env = dict(os.environ)
+    env.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // workers)))
+    return env
+
+
+Launch = Callable[[Job], "subprocess.Popen[bytes]"]
+
+
+def launcher(*, preset: str, data: Path, device: str, steps: int | None, commit: bool, workers: int) -> Launch:
+    """Start a job's child in its own process group (so that stopping the schedule stops its `fiptr train` too),
+    its output appended to job.log."""
+    env = child_env(workers)
+
+    def launch(job: Job) -> subprocess.Popen[bytes]:
+        job.log.parent.mkdir(parents=True, exist_ok=True)
+        log: IO[bytes] = open(job.log, "ab")
+        try:
+            argv = job_argv(job, preset=preset, data=data, device=device, steps=steps, commit=commit)
+            return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        finally:
+            log.close()  # the child holds its own copy
+
+    return launch
+
+
+def run_jobs(jobs: list[Job], launch: Launch, *, workers: int, progress: bool = True,
+             poll_s: float = 1.0) -> list[Job]:  # fmt: skip
+    """Run `jobs` with at most `workers` children at once, in order, except that a job waits while another job
+    of its key runs (it then finds that run finished and reuses it). After a failure no job starts; those
+    running finish. Returns the failed jobs. An interrupt (Ctrl-C, SIGTERM) stops every child: each run resumes
+    from its last checkpoint when the command is run again."""
+    pending = list(jobs)
+    running: list[tuple[Job, subprocess.Popen[bytes]]] = []
+    failed: list[Job] = []
+    bar = tqdm(total=len(jobs), desc="bench schedule", unit="run", disable=not progress, dynamic_ncols=True)
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        while pending or running:
+            for job, child in [(j, c) for j, c in running if c.poll() is not None]:
+                running.remove((job, child))
+                bar.update()
+                if child.returncode != 0:
+                    failed.append(job)
+                    tqdm.write(f"failed: {job.name} (exit code {child.returncode}); see {job.log}")
+            while pending and not failed and len(running) < workers:
+                busy = {j.key for j, _ in running if j.key is not None}
+                ready = next((j for j in pending if j.key is None or j.key not in busy), None)
+                if ready is None:
+                    break
+                pending.remove(ready)
+                running.append((ready, launch(ready)))
+            if failed and not running:
+                break
+            bar.set_postfix_str(", ".join(j.name for j, _ in running))
+            time.sleep(poll_s if running else 0)
+    except KeyboardInterrupt:
+        for _, child in running:
+            _stop(child)
+        raise
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        bar.close()
+    return failed
+
+
+def _raise_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def _stop(child: subprocess.Popen[bytes]) -> None:
+    try:
+        os.killpg(child.pid, signal.SIGTERM)
+        child.wait(timeout=30)
+    except (ProcessLookupError, subprocess.TimeoutExpired):
+        child.kill()
+
+
+def under_way_elsewhere(jobs: list[Job], held: Callable[[Path], bool] | None = None) -> list[Job]:
+    """The jobs whose run folder another process holds (`held`, default simdata.lock.lock_held: its `fiptr
+    train` would refuse the folder and the schedule would stop there), and those of the same run (which would
+    train it a second time beside it)."""
+    from simdata.lock import lock_held
+
+    held = held or lock_held
+    keys = {j.key for j in jobs if j.run_folder is not None and held(j.run_folder)}
+    return [j for j in jobs if j.key is not None and j.key in keys]
+
+
+def run_schedule(suites: Sequence[tuple[Suite, Path]], *, preset: str, data: Path, device: str = "cpu",
+                 workers: int = 1, seeds: int | None = None, first_seed: int = 0, steps: int | None = None,
+                 only: tuple[str, ...] = (), commit: bool = False, progress: bool = True) -> list[Job]:  # fmt: skip
+    """Every run of `suites` still to do, `workers` at a time; returns the jobs it ran. Refuses at the start,
+    naming them, where a suite folder holds runs its suite would not train (`benchmarks.runner.refuse_stale_runs`),
+    and raises ChildFailed naming each failed job's log once the running ones are done."""
+    from benchmarks.runner import check_only, refuse_stale_runs
+    from simdata.storage import dataset_digest, read_manifest
+
+    digest = dataset_digest(read_manifest(data))
+    for suite, folder in suites:
+        check_only(suite, only)
+        if first_seed >= (seeds or suite.seeds):
+            raise ValueError(f"--first-seed {first_seed}: {suite.name} trains seeds 0 to {(seeds or suite.seeds) - 1}")
+        entries = [e for e in suite.entries if not only or e.name in only]
+        refuse_stale_runs(folder, entries, preset=preset, steps=steps or suite.steps, digest=digest)
+    jobs = plan_jobs(suites, preset=preset, seeds=seeds, first_seed=first_seed, steps=steps, only=only)
+    elsewhere = under_way_elsewhere(jobs)
+    if elsewhere:
+        print(f"left out, under way in another process: {', '.join(j.name for j in elsewhere)}", file=sys.stderr)
+        jobs = [j for j in jobs if j not in elsewhere]
+    launch = launcher(preset=preset, data=data, device=device, steps=steps, commit=commit, workers=workers)
+    failed = run_jobs(jobs, launch, workers=workers, progress=progress)
+    if failed:
+        raise ChildFailed("; ".join(f"{j.name} failed: see {j.log}" for j in failed))
+    return jobs

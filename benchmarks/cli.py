@@ -105,8 +105,9 @@ def run(args: argparse.Namespace, parser: ArgumentParser) -> int:
 def run_scheduled(args: argparse.Namespace, parser: ArgumentParser) -> int:
     """`--suite paper` (every suite of the paper's tables, in OUT/PRESET-SUITE) or `--workers N`: the runs as one
     schedule of child suite processes (benchmarks.schedule)."""
+    from benchmarks.git import git_commit
     from benchmarks.runner import run_suite, suite_dataset
-    from benchmarks.schedule import run_schedule
+    from benchmarks.schedule import check_suites, run_schedule
 
     paper = args.suite == PAPER_NAME
     if paper and (args.only or args.first_seed):
@@ -125,16 +126,20 @@ def run_scheduled(args: argparse.Namespace, parser: ArgumentParser) -> int:
                 runs += print_status(suite, argparse.Namespace(**{**vars(args), "out": folder}), parser)
                 print()
             else:
-                run_suite(suite, preset=args.preset, out=folder, report_only=True, progress=not args.quiet)
+                on_record = partial(git_commit, folder) if args.commit else None
+                run_suite(suite, preset=args.preset, out=folder, data=args.data, device=args.device, report_only=True,
+                          progress=not args.quiet, on_record=on_record)  # fmt: skip
                 print(f"rebuilt {folder / 'RESULTS.md'}")
         if args.status:
             print(schedule_summary(runs, started=len(started), suites=len(suites), workers=args.workers))
         return 0
+    chosen = {"seeds": args.seeds, "first_seed": args.first_seed, "steps": args.steps, "only": tuple(args.only)}
+    if args.data is None:  # what needs no dataset is refused before one is generated
+        check_suites(suites, preset=args.preset, digest=None, **chosen)
     data = args.data or suite_dataset(args.out, None, args.preset, progress=not args.quiet, report_only=False)
     assert data is not None
     jobs = run_schedule(suites, preset=args.preset, data=data, device=args.device, workers=args.workers,
-                        seeds=args.seeds, first_seed=args.first_seed, steps=args.steps, only=tuple(args.only),
-                        commit=args.commit, progress=not args.quiet)  # fmt: skip
+                        commit=args.commit, progress=not args.quiet, debug=args.debug, **chosen)  # fmt: skip
     tables = ", ".join(str(folder / "RESULTS.md") for _, folder in suites)
     print(f"{len(jobs)} job{'s' * (len(jobs) != 1)} run; the tables: {tables}")
     return 0

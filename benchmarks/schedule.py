@@ -20,6 +20,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import IO
 
@@ -86,14 +87,15 @@ def plan_jobs(suites: Sequence[tuple[Suite, Path]], *, preset: str, seeds: int |
     return jobs
 
 
-def job_argv(job: Job, *, preset: str, data: Path, device: str, steps: int | None, commit: bool) -> list[str]:
-    """The child suite process of `job`."""
+def job_argv(job: Job, *, preset: str, data: Path, device: str, steps: int | None, commit: bool,
+             debug: bool = False) -> list[str]:  # fmt: skip
+    """The child suite process of `job` (with `debug`, a failure in it logs its traceback)."""
     argv = [sys.executable, "-m", "benchmarks", "--suite", job.suite.name, "--preset", preset, "--out",
             str(job.folder), "--data", str(data), "--device", device, "--quiet", "--only", *job.entries]  # fmt: skip
     if job.seed is not None:
         argv += ["--seeds", str(job.seed + 1), "--first-seed", str(job.seed)]
     argv += ["--steps", str(steps)] if steps else []
-    return argv + (["--commit"] if commit else [])
+    return argv + (["--commit"] if commit else []) + (["--debug"] if debug else [])
 
 
 def child_env(workers: int) -> dict[str, str]:
@@ -107,7 +109,8 @@ def child_env(workers: int) -> dict[str, str]:
 Launch = Callable[[Job], "subprocess.Popen[bytes]"]
 
 
-def launcher(*, preset: str, data: Path, device: str, steps: int | None, commit: bool, workers: int) -> Launch:
+def launcher(*, preset: str, data: Path, device: str, steps: int | None, commit: bool, workers: int,
+             debug: bool = False) -> Launch:  # fmt: skip
     """Start a job's child in its own process group (so that stopping the schedule stops its `fiptr train` too),
     its output appended to job.log."""
     env = child_env(workers)
@@ -116,7 +119,7 @@ def launcher(*, preset: str, data: Path, device: str, steps: int | None, commit:
         job.log.parent.mkdir(parents=True, exist_ok=True)
         log: IO[bytes] = open(job.log, "ab")
         try:
-            argv = job_argv(job, preset=preset, data=data, device=device, steps=steps, commit=commit)
+            argv = job_argv(job, preset=preset, data=data, device=device, steps=steps, commit=commit, debug=debug)
             return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
         finally:
             log.close()  # the child holds its own copy
@@ -134,7 +137,7 @@ def run_jobs(jobs: list[Job], launch: Launch, *, workers: int, progress: bool = 
     running: list[tuple[Job, subprocess.Popen[bytes]]] = []
     failed: list[Job] = []
     bar = tqdm(total=len(jobs), desc="bench schedule", unit="run", disable=not progress, dynamic_ncols=True)
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    previous = {sig: signal.signal(sig, _raise_interrupt) for sig in STOP_SIGNALS}
     try:
         while pending or running:
             for job, child in [(j, c) for j, c in running if c.poll() is not None]:
@@ -155,25 +158,45 @@ def run_jobs(jobs: list[Job], launch: Launch, *, workers: int, progress: bool = 
             bar.set_postfix_str(", ".join(j.name for j, _ in running))
             time.sleep(poll_s if running else 0)
     except KeyboardInterrupt:
-        for _, child in running:
-            _stop(child)
+        for sig in STOP_SIGNALS:  # a second Ctrl-C must not cut the stopping short
+            signal.signal(sig, signal.SIG_IGN)
+        stop_children([child for _, child in running])
         raise
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         bar.close()
     return failed
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 def _raise_interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
-def _stop(child: subprocess.Popen[bytes]) -> None:
+def stop_children(children: list[subprocess.Popen[bytes]], grace_s: float = 30.0) -> None:
+    """SIGTERM to every child's process group (its `fiptr train`, `fiptr eval` and loader workers with it), then
+    SIGKILL to the groups still there after `grace_s` in all."""
+    for child in children:
+        _signal_group(child, signal.SIGTERM)
+    deadline = time.monotonic() + grace_s
+    for child in children:
+        try:
+            child.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
+    for child in children:
+        _signal_group(child, signal.SIGKILL)  # the group's others too, where the child itself has gone
+        child.wait()
+
+
+def _signal_group(child: subprocess.Popen[bytes], sig: int) -> None:
     try:
-        os.killpg(child.pid, signal.SIGTERM)
-        child.wait(timeout=30)
-    except (ProcessLookupError, subprocess.TimeoutExpired):
-        child.kill()
+        os.killpg(child.pid, sig)
+    except ProcessLookupError:  # the whole group has gone
+        pass
 
 
 def under_way_elsewhere(jobs: list[Job], held: Callable[[Path], bool] | None = None) -> list[Job]:
@@ -187,29 +210,49 @@ def under_way_elsewhere(jobs: list[Job], held: Callable[[Path], bool] | None = N
     return [j for j in jobs if j.key is not None and j.key in keys]
 
 
-def run_schedule(suites: Sequence[tuple[Suite, Path]], *, preset: str, data: Path, device: str = "cpu",
-                 workers: int = 1, seeds: int | None = None, first_seed: int = 0, steps: int | None = None,
-                 only: tuple[str, ...] = (), commit: bool = False, progress: bool = True) -> list[Job]:  # fmt: skip
-    """Every run of `suites` still to do, `workers` at a time; returns the jobs it ran. Refuses at the start,
-    naming them, where a suite folder holds runs its suite would not train (`benchmarks.runner.refuse_stale_runs`),
-    and raises ChildFailed naming each failed job's log once the running ones are done."""
+def check_suites(suites: Sequence[tuple[Suite, Path]], *, preset: str, seeds: int | None, first_seed: int,
+                 steps: int | None, only: tuple[str, ...], digest: str | None) -> None:  # fmt: skip
+    """What run_suite refuses, for every suite of the schedule before anything starts: unknown `only` entries, a
+    first seed past the seeds, runs a suite would not train (`benchmarks.runner.refuse_stale_runs`; with
+    `digest` None, before the dataset is there, all but those of another dataset)."""
     from benchmarks.runner import check_only, refuse_stale_runs
-    from simdata.storage import dataset_digest, read_manifest
 
-    digest = dataset_digest(read_manifest(data))
     for suite, folder in suites:
         check_only(suite, only)
         if first_seed >= (seeds or suite.seeds):
             raise ValueError(f"--first-seed {first_seed}: {suite.name} trains seeds 0 to {(seeds or suite.seeds) - 1}")
         entries = [e for e in suite.entries if not only or e.name in only]
         refuse_stale_runs(folder, entries, preset=preset, steps=steps or suite.steps, digest=digest)
+
+
+def run_schedule(suites: Sequence[tuple[Suite, Path]], *, preset: str, data: Path, device: str = "cpu",
+                 workers: int = 1, seeds: int | None = None, first_seed: int = 0, steps: int | None = None,
+                 only: tuple[str, ...] = (), commit: bool = False, progress: bool = True,
+                 debug: bool = False) -> list[Job]:  # fmt: skip
+    """Every run of `suites` still to do, `workers` at a time; returns the jobs it ran. Refuses at the start
+    what `check_suites` refuses, and raises ChildFailed naming each failed job's log once the running ones are
+    done. At the end each suite's reports and pictures are rebuilt once more (two children of one suite that
+    finish together may each have written them from the records of a moment before), and committed with
+    `commit`."""
+    from benchmarks.git import git_commit
+    from benchmarks.runner import run_suite
+    from simdata.storage import dataset_digest, read_manifest
+
+    digest = dataset_digest(read_manifest(data))
+    check_suites(suites, preset=preset, seeds=seeds, first_seed=first_seed, steps=steps, only=only, digest=digest)
     jobs = plan_jobs(suites, preset=preset, seeds=seeds, first_seed=first_seed, steps=steps, only=only)
     elsewhere = under_way_elsewhere(jobs)
     if elsewhere:
         print(f"left out, under way in another process: {', '.join(j.name for j in elsewhere)}", file=sys.stderr)
         jobs = [j for j in jobs if j not in elsewhere]
-    launch = launcher(preset=preset, data=data, device=device, steps=steps, commit=commit, workers=workers)
+    launch = launcher(preset=preset, data=data, device=device, steps=steps, commit=commit, workers=workers,
+                      debug=debug)  # fmt: skip
     failed = run_jobs(jobs, launch, workers=workers, progress=progress)
     if failed:
         raise ChildFailed("; ".join(f"{j.name} failed: see {j.log}" for j in failed))
+    for suite, folder in suites:
+        if (folder / "runs").is_dir():
+            on_record = partial(git_commit, folder) if commit else None
+            run_suite(suite, preset=preset, out=folder, data=data, device=device, report_only=True,
+                      progress=False, on_record=on_record)  # fmt: skip
     return jobs

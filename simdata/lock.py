@@ -35,7 +35,9 @@ def shard_lock_name(index: int, count: int) -> str:
 
 
 def lock_held(folder: Path, name: str = FOLDER_LOCK) -> bool:
-    """Whether a live process holds `folder/name` (a job under way there); the file is neither made nor taken."""
+    """Whether a live process holds `folder/name` exclusively (`generate`, `merge` or `train` under way there; the
+    shards of a job array hold it shared, which this does not see). The file is not made; asking takes a shared
+    lock for an instant, so a job that starts in the folder at that very instant is refused as if it were in use."""
     try:
         fd = os.open(Path(folder) / name, os.O_RDONLY)
     except (FileNotFoundError, NotADirectoryError):

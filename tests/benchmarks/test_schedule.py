@@ -3,13 +3,14 @@ keyed alike), how the workers take them (never more at once than asked, an ident
 way, nothing new after a failure), and a real two-worker run of tiny entries end to end."""
 
 import json
+import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from benchmarks.cli import main
+from benchmarks.cli import main, schedule_summary
 from benchmarks.records import RECORD, run_dir
 from benchmarks.schedule import (
     PAPER,
@@ -18,9 +19,11 @@ from benchmarks.schedule import (
     job_argv,
     plan_jobs,
     run_jobs,
+    stop_children,
     suite_folder,
     under_way_elsewhere,
 )
+from benchmarks.status import RunStatus
 from benchmarks.suites import ABLATIONS, MAIN, SUITES, Entry, Suite
 from simdata.lock import folder_lock
 
@@ -82,7 +85,9 @@ def test_a_job_is_one_child_suite_process_of_its_entry_and_seed(tmp_path):
     assert argv[:3] == [sys.executable, "-m", "benchmarks"]
     flags = " ".join(argv[3:])
     assert f"--suite toy --preset tiny --out {tmp_path / 'toy'} --data {tmp_path / 'ds'}" in flags
-    assert "--only a --seeds 3 --first-seed 2 --steps 5 --commit" in flags
+    assert "--only a --seeds 3 --first-seed 2 --steps 5 --commit" in flags and "--debug" not in flags
+    debug = job_argv(job, preset="tiny", data=tmp_path, device="cpu", steps=None, commit=False, debug=True)
+    assert debug[-1] == "--debug"
     references = Job(TOY, tmp_path / "toy", ("static",))
     argv = job_argv(references, preset="tiny", data=tmp_path, device="cpu", steps=None, commit=False)
     assert "--seeds" not in argv and "--steps" not in argv and argv[-2:] == ["--only", "static"]
@@ -196,7 +201,43 @@ def test_the_paper_refuses_flags_of_one_suite_and_speed_refuses_workers(tmp_path
     assert "no suite of the paper" in capsys.readouterr().err
 
 
-def test_the_command_is_installed_with_the_paper_suite():
+def test_a_typo_is_refused_before_a_dataset_is_generated_for_the_schedule(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["--suite", "tiny", "--preset", "tiny", "--out", str(tmp_path / "t"), "--workers", "2", "--only", "nope"])
+    assert "nope" in capsys.readouterr().err and not (tmp_path / "t" / "data").exists()
+
+
+def test_the_summary_sums_the_training_left_over_the_suites_and_shares_it_among_the_workers():
+    entry = MAIN.entries[3]
+    runs = [RunStatus(entry, 0, "to train", left=1800, seconds_per_step=2.0),  # 1 h
+            RunStatus(entry, 1, "stopped", left=900, seconds_per_step=4.0),  # 1 h
+            RunStatus(entry, 2, "finished"), RunStatus(entry, 3, "to train", left=10)]  # fmt: skip
+    assert schedule_summary(runs, started=2, suites=6, workers=4) == (
+        "The paper: 2 of 6 suites started, 4 runs; 2.0 h of training left for one process, about 30 min with "
+        "--workers 4 (and 1 run(s) of unknown pace)."
+    )
+    assert schedule_summary(runs[:3], started=1, suites=6, workers=1).endswith("2.0 h of training left.")
+
+
+def test_stopping_the_schedule_stops_each_childs_whole_process_group(tmp_path):
+    """A child that starts a grandchild (as a suite child starts `fiptr train`) and ignores SIGTERM: after the
+    grace both are gone."""
+    code = ("import signal, subprocess, sys, time\n"
+            "signal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
+            "g = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(120)'])\n"
+            "print(g.pid, flush=True)\n"
+            "time.sleep(120)\n")  # fmt: skip
+    children = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, start_new_session=True)
+                for _ in range(2)]  # fmt: skip
+    grandchildren = [int(c.stdout.readline()) for c in children]  # type: ignore[union-attr]
+    stop_children(children, grace_s=0.5)
+    assert all(c.returncode == -signal.SIGKILL for c in children)
+    for pid in grandchildren:  # killed; reparented, it may linger as a zombie until its new parent reaps it
+        stat = Path(f"/proc/{pid}/stat")
+        assert not stat.exists() or stat.read_text().split(") ")[1].startswith(("Z", "X"))
+
+
+def test_python_m_benchmarks_offers_the_paper_suite_and_workers():
     done = subprocess.run([sys.executable, "-m", "benchmarks", "--help"], capture_output=True, text=True)
     assert "paper" in done.stdout and "--workers" in done.stdout
 

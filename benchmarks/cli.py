@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 from benchmarks.schedule import PAPER, suite_folder
 from benchmarks.suites import SPEED, SUITES, Suite
 from fiptr.cli import reporting_failures
-from fiptr.cli_args import ArgumentParser, device_name, fail, non_negative_int, positive_int
+from fiptr.cli_args import ArgumentParser, device_name, fail, non_negative_int, positive_float, positive_int
 from simdata.config import DATA_PRESETS
 
 if TYPE_CHECKING:
@@ -56,6 +56,12 @@ def build_parser() -> ArgumentParser:
         help="train this many runs at once, each in its own process (of OMP_NUM_THREADS threads, default the "
         "CPU's threads shared out)",
     )
+    p.add_argument(
+        "--hours",
+        type=positive_float,
+        help="start only the runs whose estimated time (training left at the pace of the runs so far, and scoring) "
+        "ends within this many hours; the others are left for a later command (for a machine lent for a while)",
+    )
     p.add_argument("--only", nargs="+", default=(), metavar="ENTRY", help="run only these entries of the suite")
     nothing = p.add_mutually_exclusive_group()
     nothing.add_argument(
@@ -83,7 +89,9 @@ def run(args: argparse.Namespace, parser: ArgumentParser) -> int:
             read_manifest(args.data)
         except DatasetError as e:
             fail(parser, f"--data: {e}")
-    if args.suite == PAPER_NAME or (args.workers > 1 and not (args.status or args.report)):
+    if args.hours is not None and (args.status or args.report):
+        fail(parser, "--hours is for a command that trains; drop it with --status and --report")
+    if args.suite == PAPER_NAME or ((args.workers > 1 or args.hours is not None) and not (args.status or args.report)):
         return run_scheduled(args, parser)
     suite = SUITES[args.suite]
     if args.status:
@@ -113,7 +121,7 @@ def run_scheduled(args: argparse.Namespace, parser: ArgumentParser) -> int:
     if paper and (args.only or args.first_seed):
         fail(parser, "--suite paper runs every entry and seed of each suite; --only and --first-seed are for one suite")
     if not paper and SUITES[args.suite] is SPEED:
-        fail(parser, "--workers: the speed suite measures in one process at a time; drop --workers")
+        fail(parser, "--workers, --hours: the speed suite measures in one process at a time; drop --workers, --hours")
     suites = [(s, suite_folder(args.out, args.preset, s)) for s in PAPER] if paper else [(SUITES[args.suite], args.out)]
     if args.status or args.report:  # --suite paper: each suite that has started
         started = [(s, folder) for s, folder in suites if (folder / "runs").is_dir()]
@@ -138,10 +146,15 @@ def run_scheduled(args: argparse.Namespace, parser: ArgumentParser) -> int:
         check_suites(suites, preset=args.preset, digest=None, **chosen)
     data = args.data or suite_dataset(args.out, None, args.preset, progress=not args.quiet, report_only=False)
     assert data is not None
-    jobs = run_schedule(suites, preset=args.preset, data=data, device=args.device, workers=args.workers,
-                        commit=args.commit, progress=not args.quiet, debug=args.debug, **chosen)  # fmt: skip
+    outcome = run_schedule(suites, preset=args.preset, data=data, device=args.device, workers=args.workers,
+                           commit=args.commit, hours=args.hours, progress=not args.quiet, debug=args.debug,
+                           **chosen)  # fmt: skip
     tables = ", ".join(str(folder / "RESULTS.md") for _, folder in suites)
-    print(f"{len(jobs)} job{'s' * (len(jobs) != 1)} run; the tables: {tables}")
+    ran = len(outcome.ran)
+    print(f"{ran} job{'s' * (ran != 1)} run; the tables: {tables}")
+    if outcome.left:
+        names = ", ".join(j.name for j in outcome.left)
+        print(f"left for a later command (estimated to end past --hours {args.hours:g}): {names}")
     return 0
 
 

@@ -7,7 +7,10 @@ process does it, and a killed schedule resumes like a killed suite: rerun the sa
 (every entry's seed 0 before any seed 1, so a table fills in row by row) and suite by suite. A job whose run
 another job trains (the default FipTR is an entry of every ablation suite) waits for it and is then reused, not
 trained twice. On a CPU, several processes of one thread each finish more runs per hour than one process with
-every thread (docs/usage.md measured 1.4x with two on two cores).
+every thread (docs/usage.md measured 1.4x with two on two cores). With `--hours H` a job starts only where its
+estimated time (`job_seconds`) ends within H hours of the schedule's start, so that a machine lent for a few hours
+is not left with half-trained runs whose checkpoints go with it; the jobs that do not fit are left for a later
+command.
 """
 
 from __future__ import annotations
@@ -32,6 +35,8 @@ from fiptr.errors import ChildFailed
 
 PAPER = (MAIN, *ABLATIONS)  # `--suite paper`: Table 1, then Tables 2 to 6
 LOGS = "logs"  # SUITE_FOLDER/logs/JOB.log: each job's child output (git ignores it)
+SCORING_S = 300.0  # beyond a run's training: its last validation and the test split's scoring (a few minutes on
+# `small`'s CPU), or a suite's reference predictors' scoring
 
 
 @dataclass(frozen=True, eq=False)  # a job is itself: two jobs may run one config
@@ -127,15 +132,28 @@ def launcher(*, preset: str, data: Path, device: str, steps: int | None, commit:
     return launch
 
 
-def run_jobs(jobs: list[Job], launch: Launch, *, workers: int, progress: bool = True,
-             poll_s: float = 1.0) -> list[Job]:  # fmt: skip
+@dataclass(frozen=True)
+class Outcome:
+    """What run_jobs did: the jobs it started, those whose child failed, and those it left for later (they did
+    not `fit`)."""
+
+    ran: list[Job]
+    failed: list[Job]
+    left: list[Job]
+
+
+def run_jobs(jobs: list[Job], launch: Launch, *, workers: int, fits: Callable[[Job], bool] | None = None,
+             progress: bool = True, poll_s: float = 1.0) -> Outcome:  # fmt: skip
     """Run `jobs` with at most `workers` children at once, in order, except that a job waits while another job
-    of its key runs (it then finds that run finished and reuses it). After a failure no job starts; those
-    running finish. Returns the failed jobs. An interrupt (Ctrl-C, SIGTERM) stops every child: each run resumes
-    from its last checkpoint when the command is run again."""
+    of its key runs (it then finds that run finished and reuses it), and a job that does not `fit` when its turn
+    comes is left out (time only runs down, so it would not fit later either). After a failure no job starts;
+    those running finish. An interrupt (Ctrl-C, SIGTERM) stops every child: each run resumes from its last
+    checkpoint when the command is run again."""
     pending = list(jobs)
     running: list[tuple[Job, subprocess.Popen[bytes]]] = []
+    ran: list[Job] = []
     failed: list[Job] = []
+    left: list[Job] = []
     bar = tqdm(total=len(jobs), desc="bench schedule", unit="run", disable=not progress, dynamic_ncols=True)
     previous = {sig: signal.signal(sig, _raise_interrupt) for sig in STOP_SIGNALS}
     try:
@@ -152,7 +170,12 @@ def run_jobs(jobs: list[Job], launch: Launch, *, workers: int, progress: bool = 
                 if ready is None:
                     break
                 pending.remove(ready)
+                if fits is not None and not fits(ready):
+                    left.append(ready)
+                    bar.update()
+                    continue
                 running.append((ready, launch(ready)))
+                ran.append(ready)
             if failed and not running:
                 break
             bar.set_postfix_str(", ".join(j.name for j, _ in running))
@@ -166,7 +189,7 @@ def run_jobs(jobs: list[Job], launch: Launch, *, workers: int, progress: bool = 
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         bar.close()
-    return failed
+    return Outcome(ran, failed, left)
 
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
@@ -227,13 +250,13 @@ def check_suites(suites: Sequence[tuple[Suite, Path]], *, preset: str, seeds: in
 
 def run_schedule(suites: Sequence[tuple[Suite, Path]], *, preset: str, data: Path, device: str = "cpu",
                  workers: int = 1, seeds: int | None = None, first_seed: int = 0, steps: int | None = None,
-                 only: tuple[str, ...] = (), commit: bool = False, progress: bool = True,
-                 debug: bool = False) -> list[Job]:  # fmt: skip
-    """Every run of `suites` still to do, `workers` at a time; returns the jobs it ran. Refuses at the start
-    what `check_suites` refuses, and raises ChildFailed naming each failed job's log once the running ones are
-    done. At the end each suite's reports and pictures are rebuilt once more (two children of one suite that
-    finish together may each have written them from the records of a moment before), and committed with
-    `commit`."""
+                 only: tuple[str, ...] = (), commit: bool = False, hours: float | None = None,
+                 progress: bool = True, debug: bool = False) -> Outcome:  # fmt: skip
+    """Every run of `suites` still to do, `workers` at a time (with `hours`, those that fit: see `fits_within`).
+    Refuses at the start what `check_suites` refuses, and raises ChildFailed naming each failed job's log once the
+    running ones are done. At the end each suite's reports and pictures are rebuilt once more (two children of one
+    suite that finish together may each have written them from the records of a moment before), and committed
+    with `commit`."""
     from benchmarks.git import git_commit
     from benchmarks.runner import run_suite
     from simdata.storage import dataset_digest, read_manifest
@@ -247,12 +270,44 @@ def run_schedule(suites: Sequence[tuple[Suite, Path]], *, preset: str, data: Pat
         jobs = [j for j in jobs if j not in elsewhere]
     launch = launcher(preset=preset, data=data, device=device, steps=steps, commit=commit, workers=workers,
                       debug=debug)  # fmt: skip
-    failed = run_jobs(jobs, launch, workers=workers, progress=progress)
-    if failed:
-        raise ChildFailed("; ".join(f"{j.name} failed: see {j.log}" for j in failed))
+    estimate = partial(job_seconds, preset=preset, steps=steps, device=device, digest=digest)
+    fits = None if hours is None else fits_within(hours, estimate)
+    outcome = run_jobs(jobs, launch, workers=workers, fits=fits, progress=progress)
+    if outcome.failed:
+        raise ChildFailed("; ".join(f"{j.name} failed: see {j.log}" for j in outcome.failed))
     for suite, folder in suites:
         if (folder / "runs").is_dir():
             on_record = partial(git_commit, folder) if commit else None
             run_suite(suite, preset=preset, out=folder, data=data, device=device, report_only=True,
                       progress=False, on_record=on_record)  # fmt: skip
-    return jobs
+    return outcome
+
+
+def fits_within(hours: float, estimate: Callable[[Job], float | None]) -> Callable[[Job], bool]:
+    """`run_jobs`'s `fits` for `--hours`: a job fits where `estimate` (seconds) ends it within `hours` of now,
+    the schedule's start; one of unknown pace is started (nothing says it will not fit)."""
+    deadline = time.monotonic() + hours * 3600
+
+    def fits(job: Job) -> bool:
+        seconds = estimate(job)
+        return seconds is None or time.monotonic() + seconds <= deadline
+
+    return fits
+
+
+def job_seconds(job: Job, *, preset: str, steps: int | None, device: str, digest: str | None) -> float | None:
+    """The seconds `job` would take from now: its run's training left (`benchmarks.status`: from its checkpoint,
+    at its own pace, else its entry's or its track's on this dataset and device; nothing for a run another job
+    has finished meanwhile) and SCORING_S; None where the pace is unknown."""
+    from benchmarks.status import seconds_left, suite_status
+
+    if job.seed is None:
+        return SCORING_S
+    name, seed = job.entries[0], job.seed
+    runs = suite_status(job.folder, job.suite, preset=preset, seeds=max(seed + 1, job.suite.seeds),
+                        steps=steps or job.suite.steps, device=device, digest=digest)  # fmt: skip
+    run = next(r for r in runs if r.entry.name == name and r.seed == seed)
+    if run.state in ("to reuse", "reused", "finished"):
+        return 0.0
+    left = seconds_left(run)
+    return None if left is None else left + SCORING_S

@@ -6,6 +6,7 @@ import json
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -14,9 +15,12 @@ from benchmarks.cli import main, schedule_summary
 from benchmarks.records import RECORD, run_dir
 from benchmarks.schedule import (
     PAPER,
+    SCORING_S,
     Job,
     child_env,
+    fits_within,
     job_argv,
+    job_seconds,
     plan_jobs,
     run_jobs,
     stop_children,
@@ -117,14 +121,15 @@ class FakeChild:
         return self.returncode
 
 
-def fake_run(jobs, workers, polls=None, fail=()):
+def fake_run(jobs, workers, polls=None, fail=(), fits=None):
     events: list[tuple[str, str]] = []
 
     def launch(job):
         return FakeChild(job, events, (polls or {}).get(job.name, 2), 1 if job.name in fail else 0)
 
-    failed = run_jobs(jobs, launch, workers=workers, progress=False, poll_s=0)
-    return events, failed
+    outcome = run_jobs(jobs, launch, workers=workers, fits=fits, progress=False, poll_s=0)
+    assert [name for kind, name in events if kind == "start"] == [j.name for j in outcome.ran]
+    return (events, outcome.failed) if fits is None else (events, outcome)
 
 
 def most_at_once(events):
@@ -161,6 +166,24 @@ def test_after_a_failure_no_job_starts_and_the_running_ones_finish(tmp_path):
     assert ("start", "toy/e2 seed 0") not in events and ("end", "toy/e1 seed 0") in events
 
 
+def test_a_job_that_does_not_fit_the_hours_left_is_left_for_later_and_shorter_ones_go_on(tmp_path, monkeypatch):
+    jobs = [Job(TOY, tmp_path, (f"e{i}",), 0, str(i)) for i in range(4)]
+    hours = {"e0": 0.5, "e1": 1.5, "e2": None, "e3": 0.9}  # e2: a pace nobody knows yet
+    clock = [1000.0]
+    monkeypatch.setattr("benchmarks.schedule.time.monotonic", lambda: clock[0])
+
+    def estimate(job: Job) -> float | None:
+        h = hours[job.entries[0]]
+        return None if h is None else 3600 * h
+
+    fits = fits_within(1.0, estimate)
+    events, outcome = fake_run(jobs, workers=1, fits=fits)
+    assert [j.entries[0] for j in outcome.ran] == ["e0", "e2", "e3"] and outcome.left == [jobs[1]]
+    assert outcome.failed == [] and most_at_once(events) == 1
+    clock[0] += 0.2 * 3600  # later the same 0.9 h no longer ends within the hour
+    assert not fits(jobs[3]) and fits(jobs[0])
+
+
 def test_two_workers_run_a_suites_entries_end_to_end_leaving_out_one_under_way_elsewhere(data, tmp_path, capsys):
     out = tmp_path / "tiny"
     argv = ["--suite", "tiny", "--preset", "tiny", "--out", str(out), "--data", str(data), "--steps", "2",
@@ -186,6 +209,19 @@ def test_two_workers_run_a_suites_entries_end_to_end_leaving_out_one_under_way_e
     results = json.loads((out / "results.json").read_text())
     assert {"static", "fiptr-oracle-bev", "dense-oracle-bev"} == {r["entry"] for r in results["records"]}
     assert main(argv) == 0 and capsys.readouterr().out.startswith("0 jobs run")
+
+    # seed 1 of each, at the pace seed 0 trained: 2 steps and the scoring, which take more than 36 seconds
+    pace = records["fiptr-oracle-bev"]["train_seconds"] / 2
+    seed1 = plan_jobs([(suite, out)], preset="tiny", seeds=2, steps=2, only=("fiptr-oracle-bev",))
+    assert [j.seed for j in seed1] == [1]
+    digest = records["fiptr-oracle-bev"]["data_digest"]
+    assert job_seconds(seed1[0], preset="tiny", steps=2, device="cpu", digest=digest) == pytest.approx(
+        2 * pace + SCORING_S
+    )
+    assert main([*argv, "--seeds", "2", "--hours", "0.01"]) == 0
+    printed = capsys.readouterr().out
+    assert printed.startswith("0 jobs run") and "estimated to end past --hours 0.01" in printed
+    assert "tiny/fiptr-oracle-bev seed 1" in printed and not (run_dir(out, entries["dense-oracle-bev"], 1)).exists()
 
 
 def test_the_paper_refuses_flags_of_one_suite_and_speed_refuses_workers(tmp_path, capsys):
@@ -233,8 +269,23 @@ def test_stopping_the_schedule_stops_each_childs_whole_process_group(tmp_path):
     stop_children(children, grace_s=0.5)
     assert all(c.returncode == -signal.SIGKILL for c in children)
     for pid in grandchildren:  # killed; reparented, it may linger as a zombie until its new parent reaps it
-        stat = Path(f"/proc/{pid}/stat")
-        assert not stat.exists() or stat.read_text().split(") ")[1].startswith(("Z", "X"))
+        assert gone(pid, within_s=10.0), f"grandchild {pid} still runs"
+
+
+def gone(pid: int, within_s: float) -> bool:
+    """Whether process `pid` has ended (or is a zombie) within `within_s`: a SIGKILLed process on a busy CPU
+    may still show as running for a moment, until the kernel next schedules it."""
+    stat = Path(f"/proc/{pid}/stat")
+    deadline = time.monotonic() + within_s
+    while True:
+        try:
+            if stat.read_text().split(") ")[1].startswith(("Z", "X")):
+                return True
+        except FileNotFoundError:
+            return True
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
 
 
 def test_python_m_benchmarks_offers_the_paper_suite_and_workers():

@@ -85,10 +85,10 @@ def write_reports(out: Path, suite: Suite, records: list[RunRecord]) -> None:
         papers += [_paper(p, "map", "mave")] if det else []
         lines.append(f"| {row['entry']} | {row['track']} | {row['runs']} | {' | '.join(cells)} | {minutes} | "
                      f"{' | '.join(papers)} |")  # fmt: skip
-    copies = sorted({(r["entry"], r["reused_from"]) for r in records if "reused_from" in r})
+    copies = sorted({(r["entry"], r.get("seed", 0), r["reused_from"]) for r in records if "reused_from" in r})
     if copies:
         lines += ["", "Not retrained, the same config as another suite's run: " +
-                  "; ".join(f"{e} is `{src}`" for e, src in copies) + "."]  # fmt: skip
+                  "; ".join(f"{e} seed {k} is `{src}`" for e, k, src in copies) + "."]  # fmt: skip
     if write_horizon_plot(out, records):
         lines += ["", "![IoU and VPQ against the horizon](horizon.png)"]
     if write_minutes_plot(out / "learning", suite_curves(out, records)):

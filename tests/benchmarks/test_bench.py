@@ -139,7 +139,8 @@ def test_a_run_another_suite_finished_with_the_same_config_is_reused_not_retrain
     assert (runs / "deformable-attention" / "seed0" / "checkpoint.pt").exists()
     assert not (runs / "fada" / "seed0" / "checkpoint.pt").exists()
     assert json.loads((runs / "fada" / "seed0" / "record.json").read_text()) == fada
-    assert "fada is `main/runs/fiptr-oracle-bev/seed0`" in (tmp_path / "ablation" / "RESULTS.md").read_text()
+    report = (tmp_path / "ablation" / "RESULTS.md").read_text()
+    assert "another suite's run: fada seed 0 is `main/runs/fiptr-oracle-bev/seed0`." in report
     assert first["config"]["train"]["steps"] == 2 and first["device"] == "cpu"
     assert first["data_digest"] == dataset_digest(read_manifest(data))
     run = ablation.entries[0].run_config("tiny", 0, steps=2)

@@ -160,14 +160,12 @@ def run_scheduled(args: argparse.Namespace, parser: ArgumentParser) -> int:
 
 def schedule_summary(runs: list[RunStatus], *, started: int, suites: int, workers: int) -> str:
     """The last line of `--suite paper --status`: the training left over every suite, and per worker."""
-    from benchmarks.status import duration, seconds_left
+    from benchmarks.status import duration, training_left, unknown_pace
 
-    lefts = [seconds_left(r) for r in runs]
-    known = sum(s for s in lefts if s is not None)
+    known, unknown = training_left(runs)
     line = f"The paper: {started} of {suites} suites started, {len(runs)} runs; {duration(known)} of training left"
     line += f" for one process, about {duration(known / workers)} with --workers {workers}" if workers > 1 else ""
-    unknown = sum(s is None for s in lefts)
-    return line + (f" (and {unknown} run(s) of unknown pace)." if unknown else ".")
+    return line + unknown_pace(unknown) + "."
 
 
 def print_status(suite: Suite, args: argparse.Namespace, parser: ArgumentParser) -> list[RunStatus]:

@@ -245,6 +245,16 @@ def seconds_left(run: RunStatus) -> float | None:
     return None if run.seconds_per_step is None else run.left * run.seconds_per_step
 
 
+def training_left(runs: list[RunStatus]) -> tuple[float, int]:
+    """The training seconds `runs` have left where their pace is known, and how many are of unknown pace."""
+    lefts = [seconds_left(r) for r in runs]
+    return sum(s for s in lefts if s is not None), sum(s is None for s in lefts)
+
+
+def unknown_pace(unknown: int) -> str:
+    return f" (and {unknown} run(s) of unknown pace)" if unknown else ""
+
+
 def duration(seconds: float | None) -> str:
     if seconds is None:
         return "unknown"
@@ -271,10 +281,8 @@ def status_report(runs: list[RunStatus]) -> str:
             f"| {r.entry.name} | {seed} | {state} | {progress} | {vpq} | {'–' if left == 0 else duration(left)} |"
         )
     counts = Counter(r.state for r in runs)
-    lefts = [seconds_left(r) for r in runs]
-    unknown = sum(s is None for s in lefts)
-    total = f"{duration(sum(s for s in lefts if s is not None))} of training left for one process"
-    total += f" (and {unknown} run(s) of unknown pace)" if unknown else ""
+    known, unknown = training_left(runs)
+    total = f"{duration(known)} of training left for one process" + unknown_pace(unknown)
     summary = ", ".join(f"{n} {s}" for s, n in counts.items())
     report = "\n".join(lines) + f"\n\n{len(runs)} runs: {summary}; {total}.\n"
     if counts["stale"]:

@@ -283,14 +283,15 @@ def run_schedule(suites: Sequence[tuple[Suite, Path]], *, preset: str, data: Pat
     return outcome
 
 
-def fits_within(hours: float, estimate: Callable[[Job], float | None]) -> Callable[[Job], bool]:
-    """`run_jobs`'s `fits` for `--hours`: a job fits where `estimate` (seconds) ends it within `hours` of now,
-    the schedule's start; one of unknown pace is started (nothing says it will not fit)."""
-    deadline = time.monotonic() + hours * 3600
+def fits_within(hours: float, estimate: Callable[[Job], float | None],
+                clock: Callable[[], float] = time.monotonic) -> Callable[[Job], bool]:  # fmt: skip
+    """`run_jobs`'s `fits` for `--hours`: a job fits where `estimate` (seconds) ends it within `hours` of now
+    (`clock`'s), the schedule's start; one of unknown pace is started (nothing says it will not fit)."""
+    deadline = clock() + hours * 3600
 
     def fits(job: Job) -> bool:
         seconds = estimate(job)
-        return seconds is None or time.monotonic() + seconds <= deadline
+        return seconds is None or clock() + seconds <= deadline
 
     return fits
 

@@ -166,17 +166,16 @@ def test_after_a_failure_no_job_starts_and_the_running_ones_finish(tmp_path):
     assert ("start", "toy/e2 seed 0") not in events and ("end", "toy/e1 seed 0") in events
 
 
-def test_a_job_that_does_not_fit_the_hours_left_is_left_for_later_and_shorter_ones_go_on(tmp_path, monkeypatch):
+def test_a_job_that_does_not_fit_the_hours_left_is_left_for_later_and_shorter_ones_go_on(tmp_path):
     jobs = [Job(TOY, tmp_path, (f"e{i}",), 0, str(i)) for i in range(4)]
     hours = {"e0": 0.5, "e1": 1.5, "e2": None, "e3": 0.9}  # e2: a pace nobody knows yet
     clock = [1000.0]
-    monkeypatch.setattr("benchmarks.schedule.time.monotonic", lambda: clock[0])
 
     def estimate(job: Job) -> float | None:
         h = hours[job.entries[0]]
         return None if h is None else 3600 * h
 
-    fits = fits_within(1.0, estimate)
+    fits = fits_within(1.0, estimate, clock=lambda: clock[0])
     events, outcome = fake_run(jobs, workers=1, fits=fits)
     assert [j.entries[0] for j in outcome.ran] == ["e0", "e2", "e3"] and outcome.left == [jobs[1]]
     assert outcome.failed == [] and most_at_once(events) == 1

@@ -91,7 +91,7 @@ def run(args: argparse.Namespace, parser: ArgumentParser) -> int:
             fail(parser, f"--data: {e}")
     if args.hours is not None and (args.status or args.report):
         fail(parser, "--hours is for a command that trains; drop it with --status and --report")
-    if args.suite == PAPER_NAME or ((args.workers > 1 or args.hours is not None) and not (args.status or args.report)):
+    if args.suite == PAPER_NAME or args.hours is not None or (args.workers > 1 and not (args.status or args.report)):
         return run_scheduled(args, parser)
     suite = SUITES[args.suite]
     if args.status:

@@ -104,7 +104,9 @@ def run_status(out: Path, entry: Entry, seed: int, *, preset: str, seeds: int, s
                 return RunStatus(entry, seed, "stale", vpq=vpq, note=f"{why}; then {same}")
             return RunStatus(entry, seed, "stale", steps=run.train.steps, left=run.train.steps, vpq=vpq, note=why)
         state, note = ("reused", f"from {record['reused_from']}") if "reused_from" in record else ("finished", "")
-        return RunStatus(entry, seed, state, vpq=vpq, seconds_per_step=pace_of_record(record, device), note=note)
+        same_device = record.get("device", "cpu") == device  # another device's pace says nothing of this one's
+        pace = pace_of_record(record) if same_device else None
+        return RunStatus(entry, seed, state, vpq=vpq, seconds_per_step=pace, note=note)
     if seed >= seeds:
         return RunStatus(entry, seed, "beyond --seeds", note=f"not trained by --seeds {seeds}")
     if (folder / RUN_CONFIG).exists() or (folder / METRICS).exists():
@@ -178,11 +180,11 @@ def test_vpq(record: RunRecord, path: Path) -> tuple[float, float]:
     return 100 * metrics["vpq_near"], 100 * metrics["vpq_far"]
 
 
-def pace_of_record(record: RunRecord, device: str) -> float | None:
-    """Seconds per step of a record's run on `device` (None for another device's run, or one without the fields)."""
+def pace_of_record(record: RunRecord) -> float | None:
+    """Seconds per step of a record's run (None for a record without the fields)."""
     config, seconds = record.get("config"), record.get("train_seconds")
     steps = config.get("train", {}).get("steps") if isinstance(config, dict) else None
-    if record.get("device", "cpu") != device or not isinstance(steps, int) or not isinstance(seconds, float | int):
+    if not isinstance(steps, int) or not isinstance(seconds, float | int):
         return None
     return seconds / steps if steps > 0 and seconds > 0 else None
 
@@ -210,11 +212,11 @@ def most_common(values: list[str | None]) -> str | None:
 
 
 def track_paces(records: list[RunRecord]) -> dict[str, float]:
-    """The median training pace (seconds per step) of each track's runs among `records` (the median: a run that
-    shared the CPU with other work can be several times slower)."""
+    """The median training pace (seconds per step) of each track's runs among `records` (of one device:
+    `current_records`; the median: a run that shared the CPU with other work can be several times slower)."""
     paces: dict[str, list[float]] = {}
     for record in records:
-        pace = pace_of_record(record, record.get("device", "cpu"))
+        pace = pace_of_record(record)
         if pace is not None and "track" in record:
             paces.setdefault(record["track"], []).append(pace)
     return {track: statistics.median(p) for track, p in paces.items()}

@@ -234,6 +234,10 @@ def test_the_paper_refuses_flags_of_one_suite_and_speed_refuses_workers(tmp_path
     with pytest.raises(SystemExit):
         main(["--suite", "paper", "--out", str(tmp_path), "--status"])
     assert "no suite of the paper" in capsys.readouterr().err
+    for nothing in ("--status", "--report"):  # --hours bounds what trains; these train nothing
+        with pytest.raises(SystemExit):
+            main(["--suite", "main", "--out", str(tmp_path), nothing, "--hours", "1"])
+        assert "--hours is for a command that trains" in capsys.readouterr().err
 
 
 def test_a_typo_is_refused_before_a_dataset_is_generated_for_the_schedule(tmp_path, capsys):
